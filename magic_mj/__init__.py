@@ -1,0 +1,1 @@
+"""magic_mj: GRITSbot X robots in MJX playing MAGIC's soccer and predator-prey tasks."""
