@@ -15,7 +15,7 @@
   <worldbody>
     <light name="top" pos="0 0 4" dir="0 0 -1" diffuse=".6 .6 .6" castshadow="false"/>
     <geom name="floor" type="plane" size="1.7 1.1 0.05" material="floor" contype="0" conaffinity="0"/>
-    <camera name="top" pos="0 0 3.4" xyaxes="1 0 0 0 1 0" fovy="36"/>
-    <camera name="perspective" pos="0 -2.6 1.9" xyaxes="1 0 0 0 0.6 0.8" fovy="50"/>
+    <camera name="top" pos="0 0 3.4" xyaxes="1 0 0 0 1 0" fovy="41"/>
+    <camera name="perspective" pos="0 -2.31 2.76" xyaxes="1 0 0 0 0.766 0.643" fovy="45"/>
   </worldbody>
 </mujoco>

@@ -155,6 +155,7 @@ def _configure_robot(spec: mujoco.MjSpec, cfg: SceneConfig, rgba) -> None:
     hull.contype = ROBOT_BIT
     hull.conaffinity = ROBOT_BIT | BALL_BIT | WALL_BIT
     hull.condim = 1  # frictionless bumps: no tangential rows in the solver
+    hull.priority = 1  # ...also against the ball, whose own condim is 3 in the wheeled model
     hull.rgba = [0, 0, 0, 0]
     spec.geom("shell").rgba = list(rgba)
     inertia_z = p.inertia_z()
@@ -188,6 +189,7 @@ def _configure_robot(spec: mujoco.MjSpec, cfg: SceneConfig, rgba) -> None:
             wheel = spec.body(f"wheel_{side}")
             wheel.pos = [0, y, 0]
             wheel.explicitinertial = True
+            wheel.ipos = [0, 0, 0]
             wheel.mass = p.wheel_mass
             i_axle = 0.5 * p.wheel_mass * r * r
             i_diam = 0.25 * p.wheel_mass * r * r
@@ -227,6 +229,7 @@ def _add_ball(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     # A solid sphere's inertia (only used by the free ball).
     i_ball = 0.4 * p.ball_mass * p.ball_radius**2
     body.explicitinertial = True
+    body.ipos = [0, 0, 0]
     body.mass = p.ball_mass
     body.inertia = [i_ball, i_ball, i_ball]
     body.add_geom(
@@ -252,6 +255,7 @@ def _wall(spec, name, p0, p1, z, visual=True):
         contype=WALL_BIT,
         conaffinity=0,
         condim=1,
+        priority=1,
         group=3,
         rgba=[0, 0, 0, 0],
     )
@@ -347,6 +351,13 @@ def build(cfg: SceneConfig) -> Scene:
         _add_ball(spec, cfg)
     _add_walls(spec, cfg)
     model = spec.compile()
+    if cfg.ball and cfg.fidelity == "wheeled":
+        # Rolling resistance of the free ball: viscous damping on its linear dofs only, scaled by
+        # the rolling ball's effective mass (m + I / r^2 = 1.4 m) so that it slows down with the
+        # same time constant as the planar ball.
+        adr = model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "ball_root")]
+        model.dof_damping[adr : adr + 3] = 1.4 * cfg.params.ball_damping
+        model.dof_damping[adr + 3 : adr + 6] = 0.0
 
     def jid(name):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
