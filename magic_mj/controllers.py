@@ -18,7 +18,9 @@ def scale_to_limit(wheels, limit):
     preserving the arc (unlike the Robotarium's per-wheel clip)."""
     peak = jnp.max(jnp.abs(wheels), axis=-1, keepdims=True)
     limit = jnp.asarray(limit)[..., None] if jnp.ndim(limit) else limit
-    return wheels * jnp.minimum(1.0, limit / jnp.maximum(peak, 1e-9))
+    scaled = wheels * jnp.minimum(1.0, limit / jnp.maximum(peak, 1e-9))
+    # Rounding in the division can leave a wheel a hair above the limit.
+    return jnp.clip(scaled, -limit, limit)
 
 
 def goto(poses, targets, speed_fraction, k_v=1.5, k_w=4.0, allow_reverse=False, arrive_radius=0.01):

@@ -71,7 +71,7 @@ class SceneConfig:
     field_half_length: float = 1.5
     """m. Soccer: the end walls (goal lines) stand at x = +-field_half_length; the goal boxes
     behind them reach the Robotarium boundary at x = +-1.6."""
-    goal_width: float = 0.5
+    goal_width: float = 0.6
     """m, width of each goal mouth (soccer)."""
     solver_iterations: int = 4
     solver_ls_iterations: int = 8

@@ -202,7 +202,7 @@ class ModulePolicy:
         if alive.shape != (n,):
             raise _shape_error(name, "alive", f"[{n}] (n_agents from obs)", alive.shape)
         alive = alive.astype(jnp.float32)
-        expected = self.initial_carry(n)
+        expected = jax.eval_shape(lambda: self.initial_carry(n))  # shapes only, no compute
         if jax.tree.structure(carry) != jax.tree.structure(expected):
             raise ValueError(
                 f"{name}: carry must be a pytree like initial_carry(n_agents) with keys {sorted(expected)}, "

@@ -169,12 +169,14 @@ class Pursuit(RobotTask):
         poses = jnp.concatenate([pts, yaw[:, None]], axis=1)
         if not c.evade:
             poses = poses[:-1]
-        rule = PursuitRule(
-            prey=prey,
-            arrived=jnp.zeros(c.n_rows, bool),
-            captured=jnp.zeros((), bool),
-        )
-        return poses, None, rule
+        return poses, None, prey
+
+    def initial_rule(self, poses, ball, prey):
+        if self.cfg.evade:
+            prey = poses[self.n_predators, :2]
+        elif prey is None:
+            raise ValueError(f"{self.name}: a stationary prey needs its position (prey=(x, y))")
+        return PursuitRule(prey=prey, arrived=jnp.zeros(self.cfg.n_rows, bool), captured=jnp.zeros((), bool))
 
     def agent_alive(self, rule):
         return self._real

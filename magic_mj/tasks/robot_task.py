@@ -91,8 +91,22 @@ class RobotTask(Env, abc.ABC):
     # --- the Env interface ------------------------------------------------------------------
     def _reset(self, key: jax.Array) -> EnvState:
         key, k_world = jax.random.split(key)
-        poses, ball, rule = self.sample_world(k_world)
+        poses, ball, prey = self.sample_world(k_world)
+        return self._initial_state(key, poses, ball, prey)
+
+    def place(self, key: jax.Array, poses, ball=None, prey=None) -> EnvState:
+        """An episode's first state with the world set by hand: robot `poses` [n_robots, 3],
+        the ball's (x, y) (soccer) and the prey's (x, y) (pursuit with a stationary prey)."""
+        poses = jnp.asarray(poses, jnp.float32)
+        if poses.shape != (self.n_robots, 3):
+            raise ValueError(f"{self.name}: poses must have shape ({self.n_robots}, 3), got {poses.shape}")
+        ball = None if ball is None else jnp.asarray(ball, jnp.float32)
+        prey = None if prey is None else jnp.asarray(prey, jnp.float32)
+        return self._initial_state(key, poses, ball, prey)
+
+    def _initial_state(self, key, poses, ball, prey) -> EnvState:
         ps = self.physics.make_state(poses, ball)
+        rule = self.initial_rule(poses, ball, prey)
         task = RobotTaskState(rule=rule, last_wheels=jnp.zeros((self.n_agents, 2)))
         metrics = {k: jnp.zeros((), jnp.float32) for k in self.metric_names}
         alive = self.agent_alive(rule)
@@ -110,6 +124,10 @@ class RobotTask(Env, abc.ABC):
         )
 
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
+        return self.step_with_trace(state, action)[0]
+
+    def step_with_trace(self, state: EnvState, action: jax.Array) -> tuple[EnvState, jax.Array]:
+        """`step`, also returning qpos after each control step [decision_every, nq] (for video)."""
         cmd = actions.to_wheel_commands(self.cfg.action, action)
         bad = ~jnp.all(jnp.isfinite(cmd), axis=-1)
         cmd = jnp.where(bad[:, None], 0.0, cmd)
@@ -143,13 +161,15 @@ class RobotTask(Env, abc.ABC):
             feas_count = {k2: feas_count[k2] + live * counts[k2] for k2 in feas_count}
             success = jnp.where(keep, success, succ_now)
             ended = ended | term_now
-            return (ps, task, ended, success, feas_steps, feas_count), live
+            return (ps, task, ended, success, feas_steps, feas_count), (live, ps.qpos)
 
         zeros = {k: jnp.zeros((), jnp.float32) for k in (*FEASIBILITY_KEYS, "any")}
         zc = {k: jnp.zeros((), jnp.float32) for k in FEASIBILITY_KEYS}
         init = (state.physics, state.task, jnp.zeros((), bool), jnp.zeros((), bool), zeros, zc)
         keys = jax.random.split(k_steps, self.decision_every)
-        (ps, task, terminated, success, feas_steps, feas_count), live = jax.lax.scan(control_step, init, keys)
+        (ps, task, terminated, success, feas_steps, feas_count), (live, qpos_trace) = jax.lax.scan(
+            control_step, init, keys
+        )
         t = state.t + 1
         truncated = (t >= self.max_steps) & ~terminated
         alive_before = state.alive
@@ -169,7 +189,7 @@ class RobotTask(Env, abc.ABC):
             m[f"feas/{k}_count"] = m[f"feas/{k}_count"] + feas_count[k]
         m["success"] = jnp.where(done, success.astype(jnp.float32), 0.0)
         m.update(self.update_metrics(m, rule0, task.rule, terminated, truncated, success))
-        return EnvState(
+        new = EnvState(
             physics=ps,
             task=task,
             obs=self.observe(ps, task, alive, t),
@@ -181,6 +201,7 @@ class RobotTask(Env, abc.ABC):
             key=key,
             metrics=m,
         )
+        return new, qpos_trace
 
     # --- public helpers -----------------------------------------------------------------------
     def robot_poses(self, state: EnvState) -> jax.Array:
@@ -196,8 +217,12 @@ class RobotTask(Env, abc.ABC):
         return ()
 
     @abc.abstractmethod
-    def sample_world(self, key) -> tuple[jax.Array, jax.Array | None, Any]:
-        """-> (robot poses [n_robots, 3], ball (x, y) or None, initial rule state)."""
+    def sample_world(self, key) -> tuple[jax.Array, jax.Array | None, jax.Array | None]:
+        """-> (robot poses [n_robots, 3], ball (x, y) or None, prey (x, y) or None)."""
+
+    @abc.abstractmethod
+    def initial_rule(self, poses, ball, prey) -> Any:
+        """The rule state at an episode's start in this world."""
 
     @abc.abstractmethod
     def scripted_wheels(self, ps: PhysicsState, rule, key) -> jax.Array:

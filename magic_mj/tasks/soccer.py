@@ -7,9 +7,9 @@ scripted defenders (red: a goalkeeper and field defenders), with the sparse scor
 Rules (each checked after every 0.033 s control step):
 - goal: the whole ball is past the goal line at +x between the posts -> terminated, success,
   +1 to every attacker;
-- possession lost: a defender touches the ball (hull within `touch_margin` of it) for
-  `possession_time` consecutive control steps -> terminated, failure (GRF ends on a change of
-  possession);
+- possession lost: a defender touches the ball (hull within `touch_margin` of it) while no
+  attacker does, for `possession_time` consecutive control steps -> terminated, failure (GRF ends
+  on a change of possession);
 - ball stuck: the ball moves slower than `stuck_speed` with no attacker touching it for
   `stuck_time` control steps -> terminated, failure (GRF ends when the ball is out of play);
 - own goal: the ball enters the attackers' own goal -> terminated, failure;
@@ -62,16 +62,16 @@ class SoccerConfig(RobotTaskConfig):
     max_attackers: int = 4
     """Agent rows and teammate slots are padded to this (the largest variant, 4v3)."""
     max_defenders: int = 3
-    max_steps: int = 200
-    """Decisions (at decision_every=3, 0.099 s each: 19.8 s)."""
+    max_steps: int = 300
+    """Decisions (at decision_every=3, 0.099 s each: 29.7 s)."""
     field_half_length: float = 1.5
-    goal_width: float = 0.5
-    defender_speed: float = 0.7
+    goal_width: float = 0.6
+    defender_speed: float = 0.5
     """Difficulty knob: defenders' top speed as a fraction of the robots' 0.2 m/s."""
-    defender_delay: int = 6
+    defender_delay: int = 9
     """Difficulty knob: control steps of reaction delay (defenders see the ball where it was)."""
-    possession_time: int = 10
-    """Control steps a defender must keep touching the ball to win it (0.33 s)."""
+    possession_time: int = 15
+    """Control steps a defender must keep the ball to itself to win it (0.5 s)."""
     touch_margin: float = 0.01
     """m between a hull and the ball that still counts as touching."""
     stuck_time: int = 90
@@ -183,8 +183,12 @@ class Soccer(RobotTask):
         poses = jnp.concatenate(poses, axis=0)
         reach = robot.ROBOT_DIAMETER / 2 + c.params.ball_radius + 0.005
         ball = att[0, :2] + reach * jnp.stack([jnp.cos(att[0, 2]), jnp.sin(att[0, 2])])
-        rule = SoccerRule(
-            ball_hist=jnp.broadcast_to(ball, (c.defender_delay + 1, 2)),
+        return poses, ball, None
+
+    def initial_rule(self, poses, ball, prey):
+        att = poses[self._att]
+        return SoccerRule(
+            ball_hist=jnp.broadcast_to(ball, (self.cfg.defender_delay + 1, 2)),
             defender_touch=jnp.zeros((), jnp.int32),
             still=jnp.zeros((), jnp.int32),
             outcome=jnp.zeros((), jnp.int32),
@@ -192,7 +196,6 @@ class Soccer(RobotTask):
             attacker_touch=jnp.zeros((), bool),
             nearest_dist=jnp.min(jnp.linalg.norm(att[:, :2] - ball, axis=1)),
         )
-        return poses, ball, rule
 
     def agent_alive(self, rule):
         return jnp.asarray(self.agent_robot >= 0)
@@ -212,7 +215,7 @@ class Soccer(RobotTask):
         kp = d_poses[0]
         ky = jnp.clip(ball[1], -gw + 0.06, gw - 0.06)
         k_target = jnp.array([self._goal_x - 0.1, ky])
-        near_box = (ball[0] > self._goal_x - 0.35) & (jnp.linalg.norm(ball - kp[:2]) < 0.25)
+        near_box = (ball[0] > self._goal_x - 0.3) & (jnp.linalg.norm(ball - kp[:2]) < 0.15)
         k_target = jnp.where(near_box, ball, k_target)
         targets = [k_target]
         if self.n_defenders > 1:
@@ -226,7 +229,7 @@ class Soccer(RobotTask):
             guard = ball + jnp.minimum(0.25, dist / 2) * unit
             guard = guard[None] + lateral[:, None] * normal[None]
             f_poses = d_poses[1:]
-            close = jnp.linalg.norm(f_poses[:, :2] - ball, axis=1) < 0.3
+            close = jnp.linalg.norm(f_poses[:, :2] - ball, axis=1) < 0.2
             targets.append(jnp.where(close[:, None], ball[None], guard))
         targets = jnp.concatenate([t.reshape(-1, 2) for t in targets], axis=0)
         reverse = jnp.zeros(self.n_defenders, bool).at[0].set(True)
@@ -253,7 +256,8 @@ class Soccer(RobotTask):
         own_goal = (ball[0] < -self._goal_x - r) & in_mouth
         att_touch, nearest = self._touching(poses, ball, self._att)
         def_touch, _ = self._touching(poses, ball, self._def)
-        defender_touch = jnp.where(def_touch, rule.defender_touch + 1, 0)
+        # Possession changes only when a defender has the ball to itself: a contested ball is not lost.
+        defender_touch = jnp.where(def_touch & ~att_touch, rule.defender_touch + 1, 0)
         lost = defender_touch >= c.possession_time
         still = jnp.where((speed < c.stuck_speed) & ~att_touch, rule.still + 1, 0)
         stuck = still >= c.stuck_time
@@ -333,41 +337,37 @@ class Soccer(RobotTask):
 
     # --- a scripted attacker, the sanity baseline ----------------------------------------------
     def scripted_action(self, state) -> jax.Array:
-        """Heuristic attackers: the one nearest the ball gets behind it and pushes it at the goal
-        centre; the others spread to support positions. Returns an action of this env's kind."""
+        """Heuristic attackers, the sanity baseline. The attacker nearest the ball dribbles it at
+        the goal centre: it goes to a staging point behind the ball on the ball-goal line (around
+        the ball if it comes from the goal side), then pushes through the ball while steering out
+        its lateral offset. The others hold support positions behind and beside the ball.
+        Returns an action of this env's kind."""
         poses = self.physics.robot_poses(state.physics)
         ball = self.physics.ball_position(state.physics)
         goal = jnp.array([self._goal_x + 0.1, 0.0])
         to_goal = goal - ball
-        unit = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
+        d = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
+        n = jnp.array([-d[1], d[0]])
         att = poses[self._att]
-        d_ball = jnp.linalg.norm(att[:, :2] - ball, axis=1)
-        striker = jnp.argmin(d_ball)
-        behind = ball - 0.11 * unit
-        # Aligned when the robot is behind the ball and facing the goal: then push through it.
         rel = att[:, :2] - ball
-        behind_ok = (jnp.dot(rel, unit) < -0.03) & (jnp.abs(rel @ jnp.array([-unit[1], unit[0]])) < 0.05)
-        heading = jnp.stack([jnp.cos(att[:, 2]), jnp.sin(att[:, 2])], 1)
-        facing = heading @ unit > 0.9
-        push = ball + 0.3 * unit
-        normal = jnp.array([-unit[1], unit[0]])
-        side = jnp.where(rel @ normal >= 0, 1.0, -1.0)
-        # Coming from the goal side, pass wide of the ball instead of pushing it backwards.
-        wide = behind[None] - 0.1 * unit[None] + 0.12 * side[:, None] * normal[None]
-        approach = jnp.where((rel @ unit > -0.05)[:, None], wide, behind[None])
-        striker_target = jnp.where((behind_ok & facing)[:, None], push[None], approach)
-        support = jnp.stack(
-            [ball + jnp.array([-0.35, 0.45]), ball + jnp.array([-0.35, -0.45]), ball + jnp.array([-0.6, 0.0])], 0
-        )
+        along, lat = rel @ d, rel @ n
+        contact = robot.ROBOT_DIAMETER / 2 + self.cfg.params.ball_radius
+        striker = jnp.argmin(jnp.linalg.norm(rel, axis=1))
+        aligned = (along < -contact + 0.03) & (jnp.abs(lat) < 0.03)
+        push = ball + 0.25 * d - 2.0 * lat[:, None] * n
+        side = jnp.where(lat >= 0, 1.0, -1.0)
+        around = ball - (contact + 0.05) * d + side[:, None] * (contact + 0.06) * n
+        stage = ball - (contact + 0.05) * d
+        striker_target = jnp.where(aligned[:, None], push, jnp.where((along > -contact)[:, None], around, stage[None]))
         na = self.n_attackers
+        support = jnp.stack([ball + jnp.array([-0.3, 0.4]), ball + jnp.array([-0.3, -0.4]), ball + jnp.array([-0.6, 0.0])])
         slot = (jnp.arange(na) - (jnp.arange(na) > striker)) % 3
-        support_t = support[slot]
-        x0, x1, y0, y1 = robot.ARENA_BOUNDS
-        support_t = jnp.clip(support_t, jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.1, y1 - 0.1]))
+        x0, _, y0, y1 = robot.ARENA_BOUNDS
+        support_t = jnp.clip(support[slot], jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.15, y1 - 0.1]))
         is_striker = jnp.arange(na) == striker
         targets = jnp.where(is_striker[:, None], striker_target, support_t)
         wheels = controllers.goto(att, targets, 1.0)
-        full = jnp.zeros((self.n_agents, 2)).at[: na].set(wheels)
+        full = jnp.zeros((self.n_agents, 2)).at[:na].set(wheels)
         return wheels_to_action(self.cfg.action, full)
 
 

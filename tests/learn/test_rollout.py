@@ -158,3 +158,25 @@ def test_no_communication_gives_zero_density():
         lambda p, s, k: R.rollout(env, policy, p, s, k, 3, link_mask_fn=lambda k, st: jnp.zeros((3, 3)))
     )(params, state, jax.random.key(2))
     assert float(jnp.abs(traj.density).max()) == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["magic", "commnet", "ic3net", "tarmac", "gacomm"])
+def test_real_policies_replay_exactly(method):
+    # The learners' premise for every method: same keys and recorded gates -> same graphs,
+    # log-probs and values when the stored trajectory is re-run.
+    from magic_mj.policies import make_policy
+    from magic_mj.tasks.toy import ToyComm
+
+    env = ToyComm(n_agents=4, min_agents=3)
+    policy = make_policy(method, obs_size=env.obs_size, action_spec=env.action_spec, hid_size=16)
+    params = policy.init(jax.random.key(0), env.n_agents)
+    state = jax.jit(lambda k: R.init_rollout_state(env, policy, k, 3))(jax.random.key(1))
+    _, traj = jax.jit(lambda p, s, k: R.rollout(env, policy, p, s, k, 8, message_noise=0.1))(
+        params, state, jax.random.key(2)
+    )
+    out = jax.jit(lambda p, tr: R.replay(policy, env.action_spec, p, tr, detach_gap=3, message_noise=0.1))(
+        params, traj
+    )
+    np.testing.assert_allclose(out.log_prob, traj.log_prob, atol=1e-5)
+    np.testing.assert_allclose(out.value, traj.value, atol=1e-5)

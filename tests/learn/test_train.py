@@ -118,3 +118,22 @@ def test_config_round_trip_and_validation():
     ]:
         with pytest.raises(ValueError, match=match):
             TrainConfig(**bad)
+
+
+@pytest.mark.slow
+def test_magic_learns_the_toy_task(tmp_path):
+    # The real MAGIC policy (PP-medium layout, small hidden size) with the thesis's REINFORCE:
+    # its scheduler opens the graph and the team solves the majority game.
+    from magic_mj.policies import make_policy
+
+    env = make_env("toy-comm")
+    policy = make_policy("magic", obs_size=env.obs_size, action_spec=env.action_spec, hid_size=32)
+    config = TrainConfig(
+        num_envs=16, rollout_len=16, total_steps=16 * 16 * 60, updates_per_chunk=30, checkpoint_every=60
+    )
+    summary = run_training(config, env, policy, tmp_path / "run", progress=False)
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        first = next(csv.DictReader(f))
+    assert float(first["success"]) < 0.6
+    assert summary["final"]["success"] > 0.95
+    assert summary["final"]["density_r0"] > float(first["density_r0"]) + 0.2

@@ -43,10 +43,17 @@ def params_of(policy, seed=0):
 
 
 def inputs(seed=0, alive=(1, 1, 0, 1)):
-    k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
-    obs = jax.random.normal(k1, (N, OBS))
-    carry = {"h": 0.5 * jax.random.normal(k2, (N, 16)), "c": 0.5 * jax.random.normal(k3, (N, 16))}
-    return obs, jnp.asarray(alive, jnp.float32), carry
+    """NumPy inputs of one env (no eager JAX ops on the test side: each would cost a compile)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((N, OBS), np.float32)
+    carry = {"h": 0.5 * rng.standard_normal((N, 16), np.float32), "c": 0.5 * rng.standard_normal((N, 16), np.float32)}
+    return obs, np.asarray(alive, np.float32), carry
+
+
+@fast_jit
+def _gumbels(seed):
+    ks = jax.random.split(jax.random.key(seed), 4)  # MagicNet's split: scheduler 1, scheduler 2, noise 0, noise 1
+    return jax.random.gumbel(ks[0], (N, N, 2)), jax.random.gumbel(ks[1], (N, N, 2))
 
 
 def shapes_count(policy, n=5):
@@ -100,11 +107,8 @@ def test_matches_numpy_transcription_of_reference(cfg):
     policy = policy_of(cfg)
     params = params_of(policy)
     obs, alive, carry = inputs(1)
-    key = jax.random.key(7)
-    out, new = apply_fn(policy)(params, obs, alive, carry, key)
-    ks = jax.random.split(key, 4)  # MagicNet's split: scheduler 1, scheduler 2, noise 0, noise 1
-    g1 = np.asarray(jax.random.gumbel(ks[0], (N, N, 2)), np.float64)
-    g2 = np.asarray(jax.random.gumbel(ks[1], (N, N, 2)), np.float64)
+    out, new = apply_fn(policy)(params, obs, alive, carry, 7)
+    g1, g2 = (np.asarray(g, np.float64) for g in _gumbels(7))
     logp, value, h, c, adj1, adj2 = ref.magic_forward(cfg, params, obs, alive, carry["h"], carry["c"], g1, g2)
     np.testing.assert_array_equal(np.asarray(out.graphs[0]), adj1)
     np.testing.assert_array_equal(np.asarray(out.graphs[1]), adj2)
@@ -121,34 +125,38 @@ def test_matches_numpy_transcription_of_reference(cfg):
 
 
 def test_gumbel_straight_through_forward_exact_backward_soft():
-    logits = 3.0 * jax.random.normal(jax.random.key(0), (50, 2))
-    key = jax.random.key(1)
-    y = np.asarray(gumbel_softmax_st(logits, key))
+    logits = 3.0 * np.random.default_rng(0).standard_normal((50, 2)).astype(np.float32)
+
+    @fast_jit
+    def f(lg):
+        key = jax.random.key(1)
+        w = jnp.arange(50.0)
+        g = jax.random.gumbel(key, lg.shape)
+        y = gumbel_softmax_st(lg, key)
+        grad_st = jax.grad(lambda x: (gumbel_softmax_st(x, key)[:, 1] * w).sum())(lg)
+        grad_soft = jax.grad(lambda x: (jax.nn.softmax(x + g, axis=-1)[:, 1] * w).sum())(lg)
+        return y, grad_st, grad_soft, gumbel_softmax_st(lg, None, argmax=True)
+
+    y, grad_st, grad_soft, ya = jax.device_get(f(logits))
     assert set(np.unique(y)) <= {0.0, 1.0}
     np.testing.assert_array_equal(y.sum(-1), 1.0)
-    g = jax.random.gumbel(key, logits.shape)
-
-    def soft(lg):
-        return (jax.nn.softmax(lg + g, axis=-1)[:, 1] * jnp.arange(50.0)).sum()
-
-    grad_st = jax.grad(lambda lg: (gumbel_softmax_st(lg, key)[:, 1] * jnp.arange(50.0)).sum())(logits)
-    np.testing.assert_allclose(np.asarray(grad_st), np.asarray(jax.grad(soft)(logits)), rtol=1e-5, atol=1e-7)
-    ya = np.asarray(gumbel_softmax_st(logits, None, argmax=True))
-    np.testing.assert_array_equal(ya.argmax(-1), np.asarray(logits).argmax(-1))
+    np.testing.assert_allclose(grad_st, grad_soft, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(ya.argmax(-1), logits.argmax(-1))
+    assert 0 < y[:, 1].mean() < 1
 
 
 def test_graphs_are_exactly_binary_and_masked():
     policy = policy_of(small())
     obs, alive, carry = inputs(2)
     for seed in range(3):
-        out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, jax.random.key(seed))
+        out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, seed)
         g = np.asarray(out.graphs)
         assert set(np.unique(g)) <= {0.0, 1.0}
         assert np.all(g[:, 2, :] == 0) and np.all(g[:, :, 2] == 0)  # agent 2 is dead
 
 
 def _loss(policy, params, obs, alive, carry, key):
-    out, _ = policy.apply(params, obs, alive, carry, key)
+    out, _ = policy.apply(params, obs, alive, carry, jax.random.key(key))
     lp = heads.log_prob(SPEC, out.dist, jnp.asarray([0, 1, 2, 1]))
     adv = jnp.asarray([1.0, -2.0, 0.5, 1.5])
     return -(alive * adv * lp).sum() + 0.01 * (alive * (out.value - 1.0) ** 2).sum()
@@ -157,11 +165,12 @@ def _loss(policy, params, obs, alive, carry, key):
 def _grads(cfg):
     policy = policy_of(cfg)
     obs, alive, carry = inputs(3, alive=(1, 1, 1, 1))
-    return fast_jit(jax.grad(lambda p: _loss(policy, p, obs, alive, carry, jax.random.key(5))))(params_of(policy))
+    g = fast_jit(jax.grad(lambda p, o, a, c: _loss(policy, p, o, a, c, 5)))(params_of(policy), obs, alive, carry)
+    return jax.device_get(g)
 
 
 def _norm(tree):
-    return float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(tree)))
+    return float(sum(np.abs(x).sum() for x in jax.tree.leaves(tree)))
 
 
 def test_policy_loss_trains_the_scheduler():
@@ -188,7 +197,7 @@ def test_first_graph_complete_with_learned_second_graph():
     cfg = small(first_graph_complete=True)
     policy = policy_of(cfg)
     obs, alive, carry = inputs(4)
-    out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, jax.random.key(0))
+    out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, 0)
     expected = np.outer(np.asarray(alive), np.asarray(alive))
     np.testing.assert_array_equal(np.asarray(out.graphs[0]), expected)
     assert "sub_scheduler_mlp2" in params_of(policy) and "sub_scheduler_mlp1" not in params_of(policy)
@@ -202,11 +211,12 @@ def test_dead_agent_observation_has_no_effect(cfg):
     policy = policy_of(cfg)
     params = params_of(policy)
     obs, alive, carry = inputs(5)
-    key = jax.random.key(3)
-    out, new = apply_fn(policy)(params, obs, alive, carry, key)
-    obs2 = obs.at[2].set(100.0 * jax.random.normal(jax.random.key(9), (OBS,)))
-    carry2 = jax.tree.map(lambda x: x.at[2].set(7.0), carry)
-    out2, new2 = apply_fn(policy)(params, obs2, alive, carry2, key)
+    out, new = apply_fn(policy)(params, obs, alive, carry, 3)
+    obs2 = obs.copy()
+    obs2[2] = 100.0 * np.random.default_rng(9).standard_normal(OBS)
+    carry2 = jax.tree.map(lambda x: x.copy(), carry)
+    carry2["h"][2], carry2["c"][2] = 7.0, -7.0
+    out2, new2 = apply_fn(policy)(params, obs2, alive, carry2, 3)
     live = np.asarray(alive) > 0
     for a, b in [(out.dist["logits"], out2.dist["logits"]), (out.value, out2.value), (new["h"], new2["h"])]:
         np.testing.assert_allclose(np.asarray(a)[live], np.asarray(b)[live], rtol=1e-5, atol=1e-6)
@@ -224,13 +234,13 @@ def test_permutation_equivariance():
     for seed in range(4):
         params = params_of(policy, seed)
         obs, alive, carry = inputs(10 + seed)
-        out, new = apply_fn(policy)(params, obs, alive, carry, jax.random.key(0), deterministic=True)
+        out, new = apply_fn(policy)(params, obs, alive, carry, 0, deterministic=True)
         g = np.asarray(out.graphs)
         if not 0 < g[:, alive > 0][:, :, alive > 0].mean() < 1:
             continue  # a trivial graph would make the check weak
         found = True
         pc = jax.tree.map(lambda x: x[perm], carry)
-        outp, newp = apply_fn(policy)(params, obs[perm], alive[perm], pc, jax.random.key(1), deterministic=True)
+        outp, newp = apply_fn(policy)(params, obs[perm], alive[perm], pc, 1, deterministic=True)
         np.testing.assert_allclose(np.asarray(outp.dist["logits"]), np.asarray(out.dist["logits"])[perm], atol=1e-5)
         np.testing.assert_allclose(np.asarray(outp.value), np.asarray(out.value)[perm], atol=1e-5)
         np.testing.assert_allclose(np.asarray(newp["h"]), np.asarray(new["h"])[perm], atol=1e-5)
@@ -243,10 +253,9 @@ def test_deterministic_modes():
     ref_policy = policy_of(small())  # the reference: graphs stay sampled in deterministic mode
     arg_policy = policy_of(small(deterministic_scheduler="argmax"))
     params = params_of(ref_policy)
-    g_ref = [np.asarray(apply_fn(ref_policy)(params, obs, alive, carry, jax.random.key(s), deterministic=True)[0].graphs)
-             for s in range(4)]
+    g_ref = [apply_fn(ref_policy)(params, obs, alive, carry, s, deterministic=True)[0].graphs for s in range(4)]
     assert any(not np.array_equal(g_ref[0], g) for g in g_ref[1:])
-    outs = [apply_fn(arg_policy)(params, obs, alive, carry, jax.random.key(s), deterministic=True)[0] for s in range(2)]
+    outs = [apply_fn(arg_policy)(params, obs, alive, carry, s, deterministic=True)[0] for s in range(2)]
     np.testing.assert_array_equal(np.asarray(outs[0].graphs), np.asarray(outs[1].graphs))
     np.testing.assert_array_equal(np.asarray(outs[0].value), np.asarray(outs[1].value))
 
@@ -255,7 +264,7 @@ def test_undirected_argmax_graph_is_symmetric():
     cfg = small(directed=False, deterministic_scheduler="argmax")
     policy = policy_of(cfg)
     obs, alive, carry = inputs(7, alive=(1, 1, 1, 1))
-    out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, jax.random.key(0), deterministic=True)
+    out, _ = apply_fn(policy)(params_of(policy), obs, alive, carry, 0, deterministic=True)
     g = np.asarray(out.graphs[0])
     np.testing.assert_array_equal(g, g.T)
 
@@ -265,15 +274,15 @@ def test_paper_variant_changes_the_function_not_the_parameters():
     params = params_of(ref_p)
     assert jax.tree.structure(params) == jax.tree.structure(params_of(paper_p))
     obs, alive, carry = inputs(8)
-    a, _ = apply_fn(ref_p)(params, obs, alive, carry, jax.random.key(0))
-    b, _ = apply_fn(paper_p)(params, obs, alive, carry, jax.random.key(0))
+    a, _ = apply_fn(ref_p)(params, obs, alive, carry, 0)
+    b, _ = apply_fn(paper_p)(params, obs, alive, carry, 0)
     assert np.isfinite(np.asarray(b.value)).all()
     assert np.abs(np.asarray(a.value) - np.asarray(b.value)).max() > 1e-6
 
 
 def test_comm_init_zeros():
     cfg = small(pp_hard, learn_second_graph=True, comm_init="zeros", message_encoder=True)
-    p = fast_jit(lambda k: policy_of(cfg).init(k, N))(jax.random.key(0))
+    p = jax.device_get(fast_jit(lambda s: policy_of(cfg).init(jax.random.key(s), N))(0))
     for name in ("message_encoder", "message_decoder"):
         np.testing.assert_array_equal(p[name]["kernel"], 0.0)
         assert np.abs(np.asarray(p[name]["bias"])).max() > 0

@@ -45,12 +45,21 @@ def params(method):
 
 
 def scen(policy, seed=0, alive=(1, 1, 0, 1), gate=(1, 1, 1, 1), key=0, **kw):
-    k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
-    carry = {"h": 0.5 * jax.random.normal(k2, (N, HID)), "c": 0.5 * jax.random.normal(k3, (N, HID))}
-    if "gate" in policy.initial_carry(N):
-        carry["gate"] = jnp.asarray(gate, jnp.int32)
-    return {"obs": jax.random.normal(k1, (N, OBS)), "alive": jnp.asarray(alive, jnp.float32), "carry": carry,
-            "key": jax.random.key(key), **kw}
+    """One environment's inputs, as NumPy (see _util.run_many); `key` is an int seed."""
+    rng = np.random.default_rng(seed)
+    carry = {"h": 0.5 * rng.standard_normal((N, HID), np.float32), "c": 0.5 * rng.standard_normal((N, HID), np.float32)}
+    if "gate" in _carry_keys(policy):
+        carry["gate"] = np.asarray(gate, np.int32)
+    return {"obs": rng.standard_normal((N, OBS), np.float32), "alive": np.asarray(alive, np.float32), "carry": carry,
+            "key": key, **kw}
+
+
+def _carry_keys(policy):
+    return set(jax.eval_shape(lambda: policy.initial_carry(N)))
+
+
+def with_carry(s, **changes):
+    return {**s, "carry": {**s["carry"], **changes}}
 
 
 def _live(s):
@@ -64,7 +73,7 @@ def _live(s):
 def test_zero_link_mask_equals_comm_blocked_variant(method):
     policy, blocked = make(method), make(method, comm_blocked=True)
     s = scen(policy, 1, noise=0.3)
-    (full, _), (link0, c_link0) = run_many(policy, params(method), [s, {**s, "link": jnp.zeros((N, N))}])
+    (full, _), (link0, c_link0) = run_many(policy, params(method), [s, {**s, "link": np.zeros((N, N))}])
     [(out_blocked, c_blocked)] = run_many(blocked, params(method), [s])
     tree_close((link0, c_link0), (out_blocked, c_blocked), atol=1e-6, rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(link0.graphs), 0.0)
@@ -75,9 +84,13 @@ def test_zero_link_mask_equals_comm_blocked_variant(method):
 @pytest.mark.parametrize("method", COMM_METHODS)
 def test_partial_link_mask_cuts_exactly_those_links(method):
     policy = make(method)
-    link = jnp.ones((N, N)).at[0, :].set(0.0).at[:, 0].set(0.0).at[0, 0].set(1.0)  # isolate agent 0
+    link = np.ones((N, N))
+    link[0, 1:] = link[1:, 0] = 0.0  # isolate agent 0
     s = scen(policy, 2, alive=(1, 1, 1, 1), link=link)
-    s2 = {**s, "obs": s["obs"].at[1:].add(3.0), "carry": {**s["carry"], "h": s["carry"]["h"].at[1:].add(1.0)}}
+    obs2, h2 = s["obs"].copy(), s["carry"]["h"].copy()
+    obs2[1:] += 3.0
+    h2[1:] += 1.0
+    s2 = with_carry({**s, "obs": obs2}, h=h2)
     (out, _), (out2, _), (free, _), (free2, _) = run_many(
         policy, params(method), [s, s2, {**s, "link": None}, {**s2, "link": None}])
     g = np.asarray(out.graphs)
@@ -92,8 +105,9 @@ def test_partial_link_mask_cuts_exactly_those_links(method):
 def test_dead_agent_has_no_influence_and_no_edges(method):
     policy = make(method)
     s = scen(policy, 3, key=4)
-    s2 = {**s, "obs": s["obs"].at[2].set(50.0),
-          "carry": {k: (v.at[2].set(3.0) if k != "gate" else v) for k, v in s["carry"].items()}}
+    obs2, h2, c2 = s["obs"].copy(), s["carry"]["h"].copy(), s["carry"]["c"].copy()
+    obs2[2], h2[2], c2[2] = 50.0, 3.0, -3.0
+    s2 = with_carry({**s, "obs": obs2}, h=h2, c=c2)
     (out, new), (out2, new2) = run_many(policy, params(method), [s, s2])
     live = _live(s)
     for a, b in [(out.dist["logits"], out2.dist["logits"]), (out.value, out2.value), (new["h"], new2["h"]),
@@ -106,27 +120,32 @@ def test_dead_agent_has_no_influence_and_no_edges(method):
     assert abs(float(out.value[2]) - float(out2.value[2])) > 1e-4  # the dead agent's own row did change
 
 
-@pytest.mark.parametrize("method", ["magic", "commnet", "ic3net", "tarmac"])
+@pytest.mark.parametrize("method", ["commnet", "ic3net", "tarmac"])
 def test_permutation_equivariance(method):
-    """GA-Comm is left out on purpose: its bi-LSTM reads the other agents in index order. MAGIC
-    uses the scheduler's argmax (deterministic); its sampled version is equivariant in
-    distribution as the Gumbel noise is i.i.d. over (i, j)."""
-    policy = make(method, deterministic_scheduler="argmax") if method == "magic" else make(method)
+    """MAGIC's is in test_magic.py. GA-Comm is left out on purpose: its bi-LSTM reads the other
+    agents in index order (as in the reference), so it is not permutation-equivariant."""
+    policy = make(method)
     perm = np.asarray([3, 1, 0, 2])
-    s = scen(policy, 5, gate=(1, 0, 1, 1))
-    sp = {**s, "obs": s["obs"][perm], "alive": s["alive"][perm], "carry": jax.tree.map(lambda x: x[perm], s["carry"]),
-          "key": jax.random.key(9)}
-    (out, new), (outp, newp) = run_many(policy, params(method), [s, sp], deterministic=True)
-    g = np.asarray(out.graphs)
-    if method != "commnet":
-        assert 0 < g[:, _live(s)][:, :, _live(s)].mean() < 1  # a non-trivial graph
+
     def pm(x):
         return x[perm]
 
-    want = out.replace(dist=jax.tree.map(pm, out.dist), value=pm(out.value), comm_action=pm(out.comm_action),
-                       comm_logp=pm(out.comm_logp), comm_entropy=pm(out.comm_entropy),
-                       graphs=out.graphs[:, perm][:, :, perm])
-    tree_close((outp, newp), (want, jax.tree.map(pm, new)), atol=1e-5)
+    pairs = []
+    for seed in range(4):
+        s = scen(policy, 5 + seed, gate=(1, 0, 1, 1))
+        sp = {**s, "obs": pm(s["obs"]), "alive": pm(s["alive"]), "carry": jax.tree.map(pm, s["carry"]), "key": 9}
+        pairs += [s, sp]
+    outs = run_many(policy, params(method), pairs, deterministic=True)
+    nontrivial = 0
+    for k in range(4):
+        (out, new), (outp, newp) = outs[2 * k], outs[2 * k + 1]
+        live = _live(pairs[2 * k])
+        nontrivial += 0 < np.asarray(out.graphs)[:, live][:, :, live].mean() < 1
+        want = out.replace(dist=jax.tree.map(pm, out.dist), value=pm(out.value), comm_action=pm(out.comm_action),
+                           comm_logp=pm(out.comm_logp), comm_entropy=pm(out.comm_entropy),
+                           graphs=out.graphs[:, perm][:, :, perm])
+        tree_close((outp, newp), (want, jax.tree.map(pm, new)), atol=1e-5)
+    assert method == "commnet" or nontrivial > 0  # the graphs were neither empty nor complete
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -139,49 +158,49 @@ def test_message_noise(method):
         assert diff == 0.0
     else:
         assert diff > 1e-4
-    # a Python 0 skips the noise entirely and equals the traced zero
-    single, _ = apply_fn(policy)(params(method), s["obs"], s["alive"], s["carry"], s["key"])
-    tree_close(single, clean, atol=1e-5)
+    if method == "magic":  # a Python 0 skips the noise entirely and equals the traced zero (unbatched jit)
+        single, _ = apply_fn(policy)(params(method), s["obs"], s["alive"], s["carry"], s["key"])
+        tree_close(single, clean, atol=1e-5)
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_batched_envs_are_independent_and_typed(method):
     policy = make(method)
     envs = [scen(policy, 10 + e, alive=a) for e, a in enumerate([(1, 1, 1, 1), (1, 0, 1, 0), (0, 1, 1, 1)])]
-    outs = run_many(policy, params(method), envs + envs[::-1], deterministic=True)
+    outs = run_many(policy, params(method), envs + envs[::-1])
     for e in range(3):  # the same env in another batch slot, next to other envs: the same result
         tree_close(outs[e], outs[5 - e], atol=1e-6)
     out, new = outs[0]
     assert out.value.shape == (N,) and out.dist["logits"].shape == (N, 1, 3)
     assert out.graphs.shape == (policy.n_rounds, N, N) and out.graphs.dtype == jnp.float32
     assert out.comm_action.dtype == jnp.int32 and out.comm_logp.dtype == jnp.float32
-    assert jax.tree.structure(new) == jax.tree.structure(policy.initial_carry(N))
-    assert all(a.dtype == b.dtype for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(policy.initial_carry(N)),
-                                                     strict=True))
+    init = jax.eval_shape(lambda: policy.initial_carry(N))
+    assert jax.tree.structure(new) == jax.tree.structure(init)
+    assert all(a.dtype == b.dtype and a.shape == b.shape
+               for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(init), strict=True))
 
 
-@pytest.mark.parametrize("method", COMM_METHODS)
+@pytest.mark.parametrize("method", ["commnet", "ic3net", "tarmac", "gacomm"])  # MAGIC: test_magic.py
 def test_gradients_reach_the_communication_modules(method):
     policy = make(method)
     s = scen(policy, 7)
     obs, alive, carry = s["obs"], s["alive"], s["carry"]
 
-    def loss(q):
+    def loss(q, obs, alive, carry):
         out, _ = policy.apply(q, obs, alive, carry, jax.random.key(1))
         lp = heads.log_prob(SPEC, out.dist, jnp.asarray([0, 2, 1, 1])) + out.comm_logp
         return -(alive * lp * jnp.asarray([1.0, -1.0, 2.0, 0.5])).sum() + (alive * out.value**2).sum()
 
-    g = fast_jit(jax.grad(loss))(params(method))
+    g = jax.device_get(fast_jit(jax.grad(loss))(params(method), obs, alive, carry))
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(g))
     comm_blocks = {
-        "magic": ["sub_scheduler_mlp1", "sub_processor1", "sub_processor2", "gat_encoder"],
         "commnet": ["C_modules_0"],
         "ic3net": ["C_modules_0", "gate_head"],
         "tarmac": ["state2query", "state2key", "state2value", "C_modules_1", "gate_head"],
         "gacomm": ["hard_attn_lstm", "hard_attn_linear", "wq", "wk"],
     }[method]
     for block in comm_blocks:
-        assert sum(float(jnp.abs(x).sum()) for x in jax.tree.leaves(g[block])) > 0, block
+        assert sum(float(np.abs(x).sum()) for x in jax.tree.leaves(g[block])) > 0, block
 
 
 def test_continuous_actions():
@@ -189,7 +208,7 @@ def test_continuous_actions():
     policy = make("commnet", spec=spec)
     [(out, _)] = run_many(policy, random_params(policy), [scen(policy)])
     assert out.dist["mean"].shape == (N, 2) and out.dist["log_std"].shape == (N, 2)
-    a = heads.sample(spec, out.dist, jax.random.key(0))
+    a = fast_jit(lambda d: heads.sample(spec, d, jax.random.key(0)))(out.dist)
     assert a.shape == (N, 2) and np.all(np.abs(np.asarray(a)) < 1)
 
 
@@ -214,9 +233,13 @@ def test_baseline_parameter_counts_pp_medium_sizes():
 # --- CommNet / IC3Net ---------------------------------------------------------------------------
 
 
+_INTER = {}
+
+
 def _intermediates(policy, p, s):
-    f = fast_jit(lambda o, a, c, k: policy.apply_with_intermediates(p, o, a, c, k))
-    return f(s["obs"], s["alive"], s["carry"], s["key"])
+    if policy not in _INTER:
+        _INTER[policy] = fast_jit(lambda p, o, a, c, k: policy.apply_with_intermediates(p, o, a, c, jax.random.key(k)))
+    return jax.device_get(_INTER[policy](p, s["obs"], s["alive"], s["carry"], s["key"]))
 
 
 @pytest.mark.parametrize("method,alive,gate", [("commnet", (1, 1, 0, 1), None), ("ic3net", (1, 1, 1, 1), (1, 1, 0, 1))])
@@ -247,8 +270,10 @@ def test_commnet_sum_mode_and_ic3net_closed_gate_hides_the_agent():
 
     policy = make("ic3net")
     s = scen(policy, 9, alive=(1, 1, 1, 1), gate=(1, 1, 0, 1))
-    s2 = {**s, "carry": {**s["carry"], "h": s["carry"]["h"].at[2].add(2.0)}}
-    opened = [{**x, "carry": {**x["carry"], "gate": jnp.ones(N, jnp.int32)}} for x in (s, s2)]
+    h2 = s["carry"]["h"].copy()
+    h2[2] += 2.0
+    s2 = with_carry(s, h=h2)
+    opened = [with_carry(x, gate=np.ones(N, np.int32)) for x in (s, s2)]
     (a, _), (b, _), (c, _), (d, _) = run_many(policy, params("ic3net"), [s, s2, *opened])
     g = np.asarray(a.graphs[0])
     assert np.all(g[2] == 0) and np.all(g[:, 2] == 0) and g[0, 1] == 1
@@ -261,20 +286,20 @@ def test_gate_is_kept_for_the_next_step_and_rescored(method):
     policy = make(method)
     p = params(method)
     s = scen(policy, 11, key=3)
-    assert np.all(np.asarray(policy.initial_carry(N)["gate"]) == 0)  # silent at t = 0, as the reference
-    (first, _), (out, new) = run_many(policy, p, [{**s, "carry": policy.initial_carry(N)}, s])
+    init = jax.device_get(policy.initial_carry(N))
+    assert np.all(init["gate"] == 0) and init["gate"].dtype == np.int32  # silent at t = 0, as the reference
+    (first, _), (out, new) = run_many(policy, p, [{**s, "carry": init}, s])
     np.testing.assert_array_equal(np.asarray(first.graphs), 0.0)
     np.testing.assert_array_equal(np.asarray(new["gate"]), np.asarray(out.comm_action))
     flipped = 1 - out.comm_action
-    rescore = fast_jit(lambda c, ca: policy.apply(p, s["obs"], s["alive"], c, s["key"], comm_action=ca))
-    out_f, new_f = rescore(s["carry"], flipped)
+    out_f, new_f = apply_fn(policy)(p, s["obs"], s["alive"], s["carry"], s["key"], comm_action=flipped)
     np.testing.assert_array_equal(np.asarray(new_f["gate"]), np.asarray(flipped))
     np.testing.assert_allclose(np.exp(np.asarray(out.comm_logp)) + np.exp(np.asarray(out_f.comm_logp)), 1.0, rtol=1e-5)
     ent = -(np.exp(out.comm_logp) * out.comm_logp + np.exp(out_f.comm_logp) * out_f.comm_logp)
     np.testing.assert_allclose(np.asarray(out.comm_entropy), np.asarray(ent), rtol=1e-5)
     tree_close(out.dist, out_f.dist, atol=1e-6)  # re-scoring the gate doesn't change this step's actions
     # deterministic: the more likely gate, whatever the key
-    (d1, _), (d2, _) = run_many(policy, p, [s, {**s, "key": jax.random.key(8)}], deterministic=True)
+    (d1, _), (d2, _) = run_many(policy, p, [s, {**s, "key": 8}], deterministic=True)
     np.testing.assert_array_equal(np.asarray(d1.comm_action), np.asarray(d2.comm_action))
     assert np.all(np.asarray(d1.comm_logp) >= math.log(0.5) - 1e-6)
     one = make(method, comm_action_one=True)
@@ -308,23 +333,22 @@ def test_tarmac_attention_rows_sum_to_one_over_allowed_senders():
     g = np.asarray(out.graphs[0])
     assert g[1].sum() > 0 and g[2].sum() == 0 and g[:, 1].sum() == 0
     # nobody allowed: rows are zero, not uniform
-    _, _, inter0 = _intermediates(policy, params("tarmac"), {**s, "carry": {**s["carry"], "gate": jnp.zeros(N, jnp.int32)}})
+    _, _, inter0 = _intermediates(policy, params("tarmac"), with_carry(s, gate=np.zeros(N, np.int32)))
     np.testing.assert_array_equal(np.asarray(inter0["attention"]), 0.0)
 
 
 def test_gacomm_hard_mask_zeros_the_soft_weights():
     policy = make("gacomm")
     base = scen(policy, 14, alive=(1, 1, 1, 1))
-    f = fast_jit(lambda k: policy.apply_with_intermediates(params("gacomm"), base["obs"], base["alive"], base["carry"], k))
     found = False
     for key in range(6):
-        out, _, inter = f(jax.random.key(key))
+        out, _, inter = _intermediates(policy, params("gacomm"), {**base, "key": key})
         hard, w = np.asarray(out.graphs[0]), np.asarray(inter["attention"][0])
         assert set(np.unique(hard)) <= {0.0, 1.0} and np.all(np.diag(hard) == 0)
         assert np.all(w[hard == 0] == 0) and np.all(w[hard == 1] > 0)
         found |= bool(0 < hard.mean() < 0.75)
     assert found  # some of the sampled graphs were neither empty nor complete
     complete = make("gacomm", comm_action_one=True)
-    [(out1, _)] = run_many(complete, params("gacomm"), [{**base, "alive": base["alive"].at[1].set(0.0)}])
+    [(out1, _)] = run_many(complete, params("gacomm"), [{**base, "alive": np.asarray([1, 0, 1, 1], np.float32)}])
     want = (1 - np.eye(N)) * np.outer([1, 0, 1, 1], [1, 0, 1, 1])
     np.testing.assert_array_equal(np.asarray(out1.graphs[0]), want)
