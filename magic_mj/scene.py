@@ -137,9 +137,19 @@ class Scene:
         return self.config.fidelity
 
 
+def asset_path(name: str):
+    """A file of `assets/`: from the installed package, or from the source tree when magic_mj runs
+    from a checkout without being installed (PYTHONPATH)."""
+    try:
+        return resources.files("magic_mj.assets").joinpath(name)
+    except ModuleNotFoundError:
+        from pathlib import Path
+
+        return Path(__file__).resolve().parents[1] / "assets" / name
+
+
 def _asset_spec(name: str) -> mujoco.MjSpec:
-    text = resources.files("magic_mj.assets").joinpath(name).read_text()
-    return mujoco.MjSpec.from_string(text)
+    return mujoco.MjSpec.from_string(asset_path(name).read_text())
 
 
 def _configure_robot(spec: mujoco.MjSpec, cfg: SceneConfig, rgba) -> None:

@@ -53,9 +53,7 @@ def make_policy(
     if config is None:
         config = default()
     if type(config) is not config_cls:
-        raise ValueError(
-            f"method {method!r} needs a {config_cls.__name__}, got {type(config).__name__}"
-        )
+        raise ValueError(f"method {method!r} needs a {config_cls.__name__}, got {type(config).__name__}")
     if method == "nocomm":
         overrides = {**overrides, "comm_blocked": True}
     if overrides:

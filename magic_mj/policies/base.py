@@ -3,7 +3,7 @@
 A policy maps the per-agent observations of ONE environment to action-distribution parameters,
 values and the communication graphs it used. Batch over environments with `jax.vmap`.
 
-    policy = make_policy(config, obs_size=..., action_spec=...)
+    policy = make_policy("magic", config=None, obs_size=..., action_spec=...)   # magic_mj.policies
     params = policy.init(key, n_agents)
     carry = policy.initial_carry(n_agents)
     out, carry = policy.apply(params, obs, alive, carry, key)

@@ -91,7 +91,8 @@ class CommNetNet(nn.Module):
             c_modules = [shared] * cfg.comm_passes
         else:
             c_modules = [
-                Linear(cfg.hid_size, init_kind=init, zero_kernel=zero, name=f"C_modules_{i}") for i in range(cfg.comm_passes)
+                Linear(cfg.hid_size, init_kind=init, zero_kernel=zero, name=f"C_modules_{i}")
+                for i in range(cfg.comm_passes)
             ]
         noise_keys = jax.random.split(k_noise, cfg.comm_passes)
         for p in range(cfg.comm_passes):  # passes, not agents: a small static loop

@@ -5,6 +5,7 @@ straight-through Gumbel-softmax, the IC3Net gate and message noise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Literal
 
 import flax.linen as nn
@@ -112,7 +113,9 @@ class ModulePolicy:
     def __post_init__(self):
         check_positive(obs_size=self.obs_size)
         if not isinstance(self.action_spec, ActionSpec):
-            raise ValueError(f"action_spec must be a magic_mj.spaces.ActionSpec, got {type(self.action_spec)}")
+            raise ValueError(
+                f"action_spec must be a magic_mj.spaces.ActionSpec, got {type(self.action_spec)}"
+            )
 
     # --- to override ---------------------------------------------------------------------------
     def _module(self) -> nn.Module:
@@ -137,8 +140,19 @@ class ModulePolicy:
         return carry
 
     def init(self, key: jax.Array, n_agents: int) -> Any:
-        """Parameters (the Flax "params" collection). Their shapes don't depend on n_agents."""
+        """Parameters (the Flax "params" collection). Their shapes don't depend on n_agents.
+
+        Called on a concrete key it runs as one jitted computation (cached per policy and
+        n_agents; on CPU compiled with low XLA optimisation, as the computation is trivial and
+        its compile dominates): an eager Flax init compiles every op separately, several times
+        slower. Under a trace (jit, eval_shape) it is traced inline.
+        """
         check_positive(n_agents=n_agents)
+        if isinstance(key, jax.core.Tracer):
+            return self._init_params(key, n_agents)
+        return _jitted_init(self, n_agents)(key)
+
+    def _init_params(self, key: jax.Array, n_agents: int) -> Any:
         k_param, k_apply = jax.random.split(key)
         obs = jnp.zeros((n_agents, self.obs_size), jnp.float32)
         alive = jnp.ones((n_agents,), jnp.float32)
@@ -163,7 +177,15 @@ class ModulePolicy:
         """See `magic_mj.policies.base.Policy.apply`. Shapes are for ONE environment."""
         obs, alive, carry, comm_action, link_mask = self._validate(obs, alive, carry, comm_action, link_mask)
         return self._module().apply(
-            {"params": params}, obs, alive, carry, key, comm_action, link_mask, message_noise, bool(deterministic)
+            {"params": params},
+            obs,
+            alive,
+            carry,
+            key,
+            comm_action,
+            link_mask,
+            message_noise,
+            bool(deterministic),
         )
 
     def apply_with_intermediates(self, params, obs, alive, carry, key, **kw):
@@ -192,7 +214,10 @@ class ModulePolicy:
         obs = jnp.asarray(obs)
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
             raise _shape_error(
-                name, "obs", f"[n_agents, {self.obs_size}] (one environment; vmap over environments)", obs.shape
+                name,
+                "obs",
+                f"[n_agents, {self.obs_size}] (one environment; vmap over environments)",
+                obs.shape,
             )
         n = obs.shape[0]
         if n < 1:
@@ -224,6 +249,20 @@ class ModulePolicy:
                 raise _shape_error(name, "link_mask", f"[{n}, {n}]", link_mask.shape)
             link_mask = link_mask.astype(jnp.float32)
         return obs, alive, carry, comm_action, link_mask
+
+
+# Cheap-to-compile XLA options for the one-off init computation (CPU only).
+_INIT_COMPILER_OPTIONS = {
+    "xla_backend_optimization_level": 0,
+    "xla_llvm_disable_expensive_passes": True,
+    "xla_cpu_use_fusion_emitters": False,
+}
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted_init(policy: ModulePolicy, n_agents: int):
+    options = _INIT_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
+    return jax.jit(lambda key: policy._init_params(key, n_agents), compiler_options=options)
 
 
 def output(dist, value, graphs, gate=None) -> PolicyOutput:

@@ -141,7 +141,8 @@ class GACommNet(nn.Module):
             hard = pair  # `get_hard_attn_one`
         else:
             pairs = jnp.concatenate(
-                [jnp.broadcast_to(h[:, None, :], (n, n, hid)), jnp.broadcast_to(h[None, :, :], (n, n, hid))], -1
+                [jnp.broadcast_to(h[:, None, :], (n, n, hid)), jnp.broadcast_to(h[None, :, :], (n, n, hid))],
+                -1,
             )  # pairs[i, j] = [h_i, h_j]: receiver i's sequence over senders j
             valid = (off * mask[None, :]) > 0  # skip self and dead senders
             seq = MaskedBiLSTM(2 * hid, init_kind=init, name="hard_attn_lstm")(pairs, valid)  # [n, n, 4*hid]

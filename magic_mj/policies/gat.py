@@ -173,7 +173,9 @@ class GraphAttention(nn.Module):
             "a_j": self.param("a_j", a_init, (heads, out, 1)),
         }
         if self.use_bias:
-            params["bias"] = self.param("bias", nn.initializers.zeros, (out if self.average else heads * out,))
+            params["bias"] = self.param(
+                "bias", nn.initializers.zeros, (out if self.average else heads * out,)
+            )
         y, att = graph_attention(
             params,
             x,

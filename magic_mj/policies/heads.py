@@ -128,7 +128,9 @@ def sample_and_log_prob(
     return a, log_prob(spec, dist, a, bound=bound)
 
 
-def sample(spec: ActionSpec, dist: dict[str, jax.Array], key: jax.Array, *, bound: Bound = "tanh") -> jax.Array:
+def sample(
+    spec: ActionSpec, dist: dict[str, jax.Array], key: jax.Array, *, bound: Bound = "tanh"
+) -> jax.Array:
     """A sampled action [n, *spec.shape] (int32 for discrete, float32 in [low, high] for continuous)."""
     _check(spec, dist, bound)
     if spec.kind == "discrete":
@@ -142,7 +144,9 @@ def sample(spec: ActionSpec, dist: dict[str, jax.Array], key: jax.Array, *, boun
     return center + scale * jnp.tanh(u)
 
 
-def log_prob(spec: ActionSpec, dist: dict[str, jax.Array], action: jax.Array, *, bound: Bound = "tanh") -> jax.Array:
+def log_prob(
+    spec: ActionSpec, dist: dict[str, jax.Array], action: jax.Array, *, bound: Bound = "tanh"
+) -> jax.Array:
     """log pi(action) [n]; multi-head discrete actions sum their heads' log-probs."""
     _check(spec, dist, bound)
     n = next(iter(dist.values())).shape[0]

@@ -41,4 +41,6 @@ class IC3NetPolicy(ModulePolicy):
         return self.config.comm_passes
 
     def _module(self) -> nn.Module:
-        return CommNetNet(self.config, self.action_spec, gated=True, comm_action_one=self.config.comm_action_one)
+        return CommNetNet(
+            self.config, self.action_spec, gated=True, comm_action_one=self.config.comm_action_one
+        )

@@ -99,7 +99,10 @@ class TarMACNet(nn.Module):
             shared = Linear(hid, init_kind=init, zero_kernel=zero, name="C_module")
             c_modules = [shared] * cfg.comm_passes
         else:
-            c_modules = [Linear(hid, init_kind=init, zero_kernel=zero, name=f"C_modules_{i}") for i in range(cfg.comm_passes)]
+            c_modules = [
+                Linear(hid, init_kind=init, zero_kernel=zero, name=f"C_modules_{i}")
+                for i in range(cfg.comm_passes)
+            ]
         noise_keys = jax.random.split(k_noise, 2 * cfg.comm_passes)
         for p in range(cfg.comm_passes):  # rounds, not agents
             q, kk, v = to_q(h), to_k(h), to_v(h)

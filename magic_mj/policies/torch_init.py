@@ -98,7 +98,9 @@ class Linear(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         fan_in = x.shape[-1]
-        k_init, b_init = linear_inits(fan_in, self.init_kind, zero_kernel=self.zero_kernel, zero_bias=self.zero_bias)
+        k_init, b_init = linear_inits(
+            fan_in, self.init_kind, zero_kernel=self.zero_kernel, zero_bias=self.zero_bias
+        )
         kernel = self.param("kernel", k_init, (fan_in, self.features))
         bias = self.param("bias", b_init, (self.features,))
         return x @ kernel + bias

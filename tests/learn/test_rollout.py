@@ -34,11 +34,11 @@ def run():
         )  # fmt: skip
 
     final, traj = go(params, state0, jax.random.key(3))
-    return env, policy, params, state0, final, traj
+    return env, policy, params, state0, final, traj, go
 
 
 def test_shapes(run):
-    env, policy, _, _, _, traj = run
+    env, policy, _, _, _, traj, _ = run
     assert traj.obs.shape == (STEPS, NUM_ENVS, env.n_agents, env.obs_size)
     assert traj.action.shape == (STEPS, NUM_ENVS, env.n_agents, 1)
     assert traj.reward.shape == traj.value.shape == traj.log_prob.shape == (STEPS, NUM_ENVS, env.n_agents)
@@ -50,7 +50,7 @@ def test_shapes(run):
 
 
 def test_episode_counters_and_resets(run):
-    env, _, _, state0, final, traj = run
+    env, _, _, state0, final, traj, _ = run
     done = np.asarray(traj.done)
     ep = np.asarray(traj.ep_step)
     assert done.any() and (ep < env.max_steps).all()
@@ -64,7 +64,7 @@ def test_episode_counters_and_resets(run):
 
 
 def test_finished_envs_take_distinct_pool_entries_in_order(run):
-    _, _, _, state0, final, traj = run
+    _, _, _, state0, final, traj, _ = run
     done = np.asarray(traj.done)
     pool_x = np.asarray(state0.reset_pool.physics)  # [POOL, A] private values
     nxt = 0
@@ -83,24 +83,26 @@ def test_finished_envs_take_distinct_pool_entries_in_order(run):
     assert int(final.pool_next) == nxt % POOL
 
 
-def test_pool_wraps_around_when_exhausted():
-    env = ToyContinuous(n_agents=2, max_steps=1)  # every step ends an episode
-    policy = ToyPolicy(env.obs_size, env.action_spec, hidden=4, gated=False)
-    params = policy.init(jax.random.key(0), env.n_agents)
-    state = R.init_rollout_state(env, policy, jax.random.key(1), num_envs=2, pool_size=3)
-    final, traj = jax.jit(lambda p, s, k: R.rollout(env, policy, p, s, k, 4))(
-        params, state, jax.random.key(2)
-    )
-    pool_x = np.asarray(state.reset_pool.physics)
-    got = np.asarray(traj.obs[1:, :, :, 0]).reshape(-1, 2)  # resets in env order, step by step
-    np.testing.assert_allclose(got, pool_x[np.arange(6) % 3])
-    assert int(final.pool_next) == 8 % 3
+def test_pool_wraps_around_when_exhausted(run):
+    env, _, params, state0, _, _, go = run
+    start = POOL - 3  # only three unused entries left: later resets wrap to the pool's start
+    final, traj = go(params, state0.replace(pool_next=jnp.asarray(start, jnp.int32)), jax.random.key(4))
+    done = np.asarray(traj.done)
+    assert done.sum() > 3
+    pool_x = np.asarray(state0.reset_pool.physics)
+    nxt = start
+    for t in range(STEPS - 1):
+        for b in range(NUM_ENVS):
+            if done[t, b]:
+                np.testing.assert_allclose(np.asarray(traj.obs[t + 1, b, :, 0]), pool_x[nxt % POOL])
+                nxt += 1
+    assert nxt > POOL
 
 
 def test_carry_restarts_with_each_episode(run):
     # The toy policy's gate lives in its carry: at an episode's first step it is the initial
     # "all open" (density 1 where links allow), later it is what the agents chose the step before.
-    _, _, _, _, _, traj = run
+    _, _, _, _, _, traj, _ = run
     ep = np.asarray(traj.ep_step)
     link = np.asarray(traj.link_mask) * (1 - np.eye(3))
     gate = np.asarray(traj.comm_action)
@@ -114,7 +116,7 @@ def test_carry_restarts_with_each_episode(run):
 
 
 def test_metrics_recorded_only_where_done(run):
-    _, _, _, _, _, traj = run
+    _, _, _, _, _, traj, _ = run
     done = np.asarray(traj.done)
     steps = np.asarray(traj.metrics["steps_taken"])
     assert (steps[~done] == 0).all()
@@ -124,14 +126,14 @@ def test_metrics_recorded_only_where_done(run):
 
 
 def test_trunc_value_only_at_time_outs(run):
-    _, _, _, _, _, traj = run
+    _, _, _, _, _, traj, _ = run
     time_out = np.asarray(traj.truncated & ~traj.terminated)
     tv = np.abs(np.asarray(traj.trunc_value)).sum(-1)
     assert (tv[time_out] > 0).all() and (tv[~time_out] == 0).all()
 
 
 def test_replay_reproduces_rollout_exactly(run):
-    env, policy, params, _, _, traj = run
+    env, policy, params, _, _, traj, _ = run
     out = jax.jit(lambda p, tr: R.replay(policy, env.action_spec, p, tr, detach_gap=2, message_noise=0.3))(
         params, traj
     )

@@ -55,6 +55,7 @@ def test_reinforce_learns_to_communicate(tmp_path):
     assert config_from_dict(json.loads((run / "config.json").read_text())["config"]) == config
 
 
+@pytest.mark.slow
 def test_ppo_learns_too(tmp_path):
     config = TrainConfig.for_learner(
         "ppo", num_envs=16, rollout_len=16, total_steps=16 * 16 * 24, lr=3e-3, updates_per_chunk=12,

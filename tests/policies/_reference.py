@@ -101,15 +101,29 @@ def magic_forward(cfg, params, obs, alive, h, c, gumbel1, gumbel2):
 
     def sub_scheduler(q, hs, g):
         hid = hs.shape[-1]
-        x = np.concatenate([np.tile(hs, (1, n)).reshape(n * n, -1), np.tile(hs, (n, 1))], axis=1).reshape(n, n, 2 * hid)
+        x = np.concatenate([np.tile(hs, (1, n)).reshape(n * n, -1), np.tile(hs, (n, 1))], axis=1).reshape(
+            n, n, 2 * hid
+        )
         logits = mlp(q, x) if cfg.directed else 0.5 * mlp(q, x) + 0.5 * mlp(q, x.transpose(1, 0, 2))
         y = softmax(logits + g, axis=-1)
         hard = (y == y.max(-1, keepdims=True)).astype(np.float64)
         return hard[:, :, 1] * agent_mask.T * agent_mask
 
     def gat_p(q, x, adj, heads, out, slt, average, normalize):
-        return gat(x, adj, q["W"], q["a_i"], q["a_j"], q["bias"], heads=heads, out=out, self_loop_type=slt,
-                   average=average, normalize=normalize, slope=cfg.negative_slope)
+        return gat(
+            x,
+            adj,
+            q["W"],
+            q["a_i"],
+            q["a_j"],
+            q["bias"],
+            heads=heads,
+            out=out,
+            self_loop_type=slt,
+            average=average,
+            normalize=normalize,
+            slope=cfg.negative_slope,
+        )
 
     enc = linear(p["obs_encoder"], obs)
     lc = p["lstm_cell"]
@@ -122,20 +136,46 @@ def magic_forward(cfg, params, obs, alive, h, c, gumbel1, gumbel2):
     enc1 = None
     if not cfg.first_graph_complete:
         if cfg.use_gat_encoder:
-            enc1 = gat_p(p["gat_encoder"], comm, complete(), cfg.ge_num_heads, cfg.gat_encoder_out_size, 1, True,
-                         cfg.gat_encoder_normalize)
+            enc1 = gat_p(
+                p["gat_encoder"],
+                comm,
+                complete(),
+                cfg.ge_num_heads,
+                cfg.gat_encoder_out_size,
+                1,
+                True,
+                cfg.gat_encoder_normalize,
+            )
             adj1 = sub_scheduler(p["sub_scheduler_mlp1"], enc1, gumbel1)
         else:
             adj1 = sub_scheduler(p["sub_scheduler_mlp1"], comm, gumbel1)
     else:
         adj1 = complete()
-    comm = elu(gat_p(p["sub_processor1"], comm, adj1, cfg.gat_num_heads, cfg.gat_hid_size, cfg.self_loop_type1,
-                     False, cfg.first_gat_normalize))
+    comm = elu(
+        gat_p(
+            p["sub_processor1"],
+            comm,
+            adj1,
+            cfg.gat_num_heads,
+            cfg.gat_hid_size,
+            cfg.self_loop_type1,
+            False,
+            cfg.first_gat_normalize,
+        )
+    )
     if cfg.learn_second_graph and not cfg.second_graph_complete:
         if cfg.use_gat_encoder:
             if enc1 is None:
-                enc1 = gat_p(p["gat_encoder"], comm_ori, complete(), cfg.ge_num_heads, cfg.gat_encoder_out_size, 1,
-                             True, cfg.gat_encoder_normalize)
+                enc1 = gat_p(
+                    p["gat_encoder"],
+                    comm_ori,
+                    complete(),
+                    cfg.ge_num_heads,
+                    cfg.gat_encoder_out_size,
+                    1,
+                    True,
+                    cfg.gat_encoder_normalize,
+                )
             adj2 = sub_scheduler(p["sub_scheduler_mlp2"], enc1, gumbel2)
         else:
             adj2 = sub_scheduler(p["sub_scheduler_mlp2"], comm_ori, gumbel2)
@@ -143,8 +183,16 @@ def magic_forward(cfg, params, obs, alive, h, c, gumbel1, gumbel2):
         adj2 = adj1
     else:
         adj2 = complete()
-    comm = gat_p(p["sub_processor2"], comm, adj2, cfg.gat_num_heads_out, cfg.hid_size, cfg.self_loop_type2, True,
-                 cfg.second_gat_normalize)
+    comm = gat_p(
+        p["sub_processor2"],
+        comm,
+        adj2,
+        cfg.gat_num_heads_out,
+        cfg.hid_size,
+        cfg.self_loop_type2,
+        True,
+        cfg.second_gat_normalize,
+    )
     comm = comm * agent_mask
     if cfg.message_decoder:
         comm = linear(p["message_decoder"], comm)

@@ -77,18 +77,32 @@ def run_many(policy, params, scenarios, *, deterministic=False):
     rows = []
     for s in scenarios:
         link = s.get("link")
-        rows.append((np.asarray(s["obs"], np.float32), np.asarray(s["alive"], np.float32),
-                     jax.tree.map(np.asarray, s["carry"]), np.int32(s.get("key", 0)),
-                     np.ones((n, n), np.float32) if link is None else np.asarray(link, np.float32),
-                     np.float32(s.get("noise", 0.0))))
+        rows.append(
+            (
+                np.asarray(s["obs"], np.float32),
+                np.asarray(s["alive"], np.float32),
+                jax.tree.map(np.asarray, s["carry"]),
+                np.int32(s.get("key", 0)),
+                np.ones((n, n), np.float32) if link is None else np.asarray(link, np.float32),
+                np.float32(s.get("noise", 0.0)),
+            )
+        )
     rows = rows + [rows[-1]] * (BATCH - len(rows))
     batch = jax.tree.map(lambda *xs: np.stack(xs), *rows)
     k = (policy, bool(deterministic))
     if k not in _MANY:
 
         def one(p, obs, alive, carry, seed, link, noise):
-            return policy.apply(p, obs, alive, carry, jax.random.key(seed), link_mask=link, message_noise=noise,
-                                deterministic=deterministic)
+            return policy.apply(
+                p,
+                obs,
+                alive,
+                carry,
+                jax.random.key(seed),
+                link_mask=link,
+                message_noise=noise,
+                deterministic=deterministic,
+            )
 
         _MANY[k] = fast_jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0)))
     outs = jax.device_get(_MANY[k](params, *batch))

@@ -23,8 +23,20 @@ from tests.policies._util import fast_jit, param_shapes
 
 SPEC = discrete(3)
 SMALL = {
-    "magic": {"hid_size": 8, "gat_hid_size": 4, "gat_num_heads": 2, "ge_num_heads": 2, "gat_encoder_out_size": 4},
-    "nocomm": {"hid_size": 8, "gat_hid_size": 4, "gat_num_heads": 2, "ge_num_heads": 2, "gat_encoder_out_size": 4},
+    "magic": {
+        "hid_size": 8,
+        "gat_hid_size": 4,
+        "gat_num_heads": 2,
+        "ge_num_heads": 2,
+        "gat_encoder_out_size": 4,
+    },
+    "nocomm": {
+        "hid_size": 8,
+        "gat_hid_size": 4,
+        "gat_num_heads": 2,
+        "ge_num_heads": 2,
+        "gat_encoder_out_size": 4,
+    },
 }
 
 
@@ -42,8 +54,14 @@ def test_methods_and_unknown_method():
 
 
 def test_defaults_configs_and_overrides():
-    expected = {"magic": MagicConfig, "nocomm": MagicConfig, "commnet": CommNetConfig, "ic3net": IC3NetConfig,
-                "tarmac": TarMACConfig, "gacomm": GACommConfig}
+    expected = {
+        "magic": MagicConfig,
+        "nocomm": MagicConfig,
+        "commnet": CommNetConfig,
+        "ic3net": IC3NetConfig,
+        "tarmac": TarMACConfig,
+        "gacomm": GACommConfig,
+    }
     for m in METHODS:
         p = make_policy(m, obs_size=5, action_spec=SPEC)
         assert p.name == m and type(p.config) is expected[m]
@@ -51,7 +69,9 @@ def test_defaults_configs_and_overrides():
         assert p.n_rounds == {"magic": 2, "nocomm": 2, "tarmac": 1}.get(m, 1)
         assert dataclasses.is_dataclass(p) and hash(p) == hash(make_policy(m, obs_size=5, action_spec=SPEC))
     assert make_policy("magic", obs_size=5, action_spec=SPEC).config == pp_medium()
-    assert make_policy("nocomm", pp_medium(comm_blocked=False), obs_size=5, action_spec=SPEC).config.comm_blocked
+    assert make_policy(
+        "nocomm", pp_medium(comm_blocked=False), obs_size=5, action_spec=SPEC
+    ).config.comm_blocked
     assert make_policy("tarmac", obs_size=5, action_spec=SPEC, comm_passes=3).n_rounds == 3
     with pytest.raises(ValueError, match="unknown CommNetConfig field"):
         make_policy("commnet", obs_size=5, action_spec=SPEC, hidden=3)
@@ -101,10 +121,11 @@ def test_bad_inputs_name_the_problem():
         policy.initial_carry(0)
 
 
-def test_apply_eager_and_output_type():
+def test_jitted_apply_output_type_and_bool_alive():
     policy = small("commnet")
     params = jax.device_get(fast_jit(lambda s: policy.init(jax.random.key(s), 2))(0))
-    out, carry = policy.apply(params, np.zeros((2, 5)), np.ones(2, bool), policy.initial_carry(2), jax.random.key(1))
+    carry = jax.device_get(policy.initial_carry(2))
+    out, carry = fast_jit(policy.apply)(params, np.zeros((2, 5)), np.ones(2, bool), carry, jax.random.key(1))
     assert isinstance(out, PolicyOutput)
     assert out.dist["logits"].shape == (2, 1, 3) and carry["h"].shape == (2, 8)
     assert np.isfinite(np.asarray(out.value)).all()

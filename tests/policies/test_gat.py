@@ -48,11 +48,24 @@ def test_matches_numpy_reference_float64(self_loop_type, normalize, average):
     rng = np.random.default_rng(100 + 4 * self_loop_type + 2 * normalize + average)
     heads, out = 3, 4
     x, adj, params = _random_case(rng, heads=heads, out=out, average=average)
-    want = ref.gat(x, adj, **params, heads=heads, out=out, self_loop_type=self_loop_type, average=average,
-                   normalize=normalize)
+    want = ref.gat(
+        x,
+        adj,
+        **params,
+        heads=heads,
+        out=out,
+        self_loop_type=self_loop_type,
+        average=average,
+        normalize=normalize,
+    )
     with jax.enable_x64(True):
-        f = gat_fn(num_heads=heads, out_features=out, self_loop_type=self_loop_type, average=average,
-                   normalize=normalize)
+        f = gat_fn(
+            num_heads=heads,
+            out_features=out,
+            self_loop_type=self_loop_type,
+            average=average,
+            normalize=normalize,
+        )
         got = f(params, x, adj)
         assert got.dtype == jnp.float64
         got = np.asarray(got)
@@ -67,8 +80,10 @@ def test_multiplicative_masking_rows_sum_below_one_without_normalize():
     x, adj, params = _random_case(rng)
     h = (x @ params["W"]).reshape(5, 3, 4)
     att = np.asarray(att_fn()(*_f32(h, adj, params["a_i"], params["a_j"])))
-    e = ref.leaky_relu(np.einsum("nho,ho->nh", h, params["a_i"][..., 0])[:, None]
-                       + np.einsum("nho,ho->nh", h, params["a_j"][..., 0])[None])
+    e = ref.leaky_relu(
+        np.einsum("nho,ho->nh", h, params["a_i"][..., 0])[:, None]
+        + np.einsum("nho,ho->nh", h, params["a_j"][..., 0])[None]
+    )
     s = (np.exp(e) * adj[:, :, None]).sum(1)
     n_masked = (adj == 0).sum(1)[:, None]
     np.testing.assert_allclose(att.sum(axis=1), s / (s + n_masked), rtol=1e-5, atol=1e-7)
@@ -90,7 +105,9 @@ def test_normalize_and_paper_masking_rows_sum_to_one_over_edges():
     # the paper's Eq. 3.8 (-inf masking) and the reference's normalised masking agree in value
     np.testing.assert_allclose(paper, norm, rtol=1e-5, atol=1e-6)
     # and the paper value is exactly -inf-masked softmax
-    e = ref.leaky_relu(np.einsum("nho,ho->nh", h, a_i[..., 0])[:, None] + np.einsum("nho,ho->nh", h, a_j[..., 0])[None])
+    e = ref.leaky_relu(
+        np.einsum("nho,ho->nh", h, a_i[..., 0])[:, None] + np.einsum("nho,ho->nh", h, a_j[..., 0])[None]
+    )
     masked = np.where(adj[:, :, None] > 0, e, -np.inf)
     with np.errstate(invalid="ignore"):
         want = np.nan_to_num(ref.softmax(masked, axis=1))
@@ -132,8 +149,12 @@ def test_empty_row_outputs_bias_and_gradient_reaches_adj():
     p = jax.tree.map(lambda v: np.asarray(v, np.float32), params)
     x32, adj32 = _f32(x, adj)
     for normalize in (False, True):
-        gat = functools.partial(graph_attention, num_heads=3, out_features=4, average=True, normalize=normalize)
-        out, g = fast_jit(lambda a, gat=gat: (gat(p, x32, a), jax.grad(lambda b: gat(p, x32, b).sum())(a)))(adj32)
+        gat = functools.partial(
+            graph_attention, num_heads=3, out_features=4, average=True, normalize=normalize
+        )
+        out, g = fast_jit(lambda a, gat=gat: (gat(p, x32, a), jax.grad(lambda b: gat(p, x32, b).sum())(a)))(
+            adj32
+        )
         np.testing.assert_allclose(np.asarray(out[1]), params["bias"], rtol=1e-6)
         g = np.asarray(g)
         assert np.isfinite(g).all()
@@ -145,9 +166,15 @@ def test_module_bias_shape_rule_and_matches_pure_function():
     adj = np.ones((4, 4), np.float32)
     for average, bias_size in ((True, 5), (False, 15)):
         layer = GraphAttention(5, num_heads=3, average=average, normalize=True)
-        params = jax.device_get(fast_jit(lambda s, layer=layer: layer.init(jax.random.key(s), x, adj))(1)["params"])
+        params = jax.device_get(
+            fast_jit(lambda s, layer=layer: layer.init(jax.random.key(s), x, adj))(1)["params"]
+        )
         assert params["bias"].shape == (bias_size,)
-        assert params["W"].shape == (6, 15) and params["a_i"].shape == (3, 5, 1) and params["a_j"].shape == (3, 5, 1)
+        assert (
+            params["W"].shape == (6, 15)
+            and params["a_i"].shape == (3, 5, 1)
+            and params["a_j"].shape == (3, 5, 1)
+        )
         np.testing.assert_array_equal(params["bias"], 0.0)
         y = fast_jit(lambda p, layer=layer: layer.apply({"params": p}, x, adj))(params)
         want = gat_fn(num_heads=3, out_features=5, average=average, normalize=True)(params, x, adj)
@@ -156,8 +183,10 @@ def test_module_bias_shape_rule_and_matches_pure_function():
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="self_loop_type"):
-        attention_weights(np.ones((2, 1, 1)), np.ones((2, 2)), np.ones((1, 1, 1)), np.ones((1, 1, 1)),
-                          self_loop_type=3)
+        attention_weights(
+            np.ones((2, 1, 1)), np.ones((2, 2)), np.ones((1, 1, 1)), np.ones((1, 1, 1)), self_loop_type=3
+        )
     with pytest.raises(ValueError, match="masking"):
-        attention_weights(np.ones((2, 1, 1)), np.ones((2, 2)), np.ones((1, 1, 1)), np.ones((1, 1, 1)),
-                          masking="minus_inf")
+        attention_weights(
+            np.ones((2, 1, 1)), np.ones((2, 2)), np.ones((1, 1, 1)), np.ones((1, 1, 1)), masking="minus_inf"
+        )

@@ -4,7 +4,6 @@ squashed Gaussian's log-prob with a change-of-variables reference."""
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -21,13 +20,17 @@ def _disc_dist(seed, n, n_heads, n_actions):
 
 def _samples(spec, dist, n, seed=0, fn=heads.sample, **kw):
     """n samples [n, ...] of `fn(spec, dist, key)`, in one jitted vmap."""
-    f = fast_jit(lambda d, s: jax.vmap(lambda k: fn(spec, d, k, **kw))(jax.random.split(jax.random.key(s), n)))
+    f = fast_jit(
+        lambda d, s: jax.vmap(lambda k: fn(spec, d, k, **kw))(jax.random.split(jax.random.key(s), n))
+    )
     return jax.device_get(f(dist, seed))
 
 
 def _log_probs(spec, dist, actions, **kw):
     """log_prob of a batch of actions [S, n, ...] -> [S, n]."""
-    return np.asarray(fast_jit(lambda d, a: jax.vmap(lambda x: heads.log_prob(spec, d, x, **kw))(a))(dist, actions))
+    return np.asarray(
+        fast_jit(lambda d, a: jax.vmap(lambda x: heads.log_prob(spec, d, x, **kw))(a))(dist, actions)
+    )
 
 
 def _call(fn, spec, dist, *args, **kw):
@@ -130,8 +133,13 @@ def test_heads_modules_shapes():
     x = np.ones((3, 7), np.float32)
 
     def init_apply(module):
-        return jax.device_get(fast_jit(lambda: (lambda p: (p, module.apply({"params": p}, x)))(
-            module.init(jax.random.key(0), x)["params"]))())
+        return jax.device_get(
+            fast_jit(
+                lambda: (lambda p: (p, module.apply({"params": p}, x)))(
+                    module.init(jax.random.key(0), x)["params"]
+                )
+            )()
+        )
 
     params, d = init_apply(heads.ActionHead(discrete(5, n_heads=2)))
     assert params["linear"]["kernel"].shape == (7, 10)
@@ -150,4 +158,6 @@ def test_bad_dist_raises():
     with pytest.raises(ValueError, match=r"\[n_agents, 1, 3\]"):
         heads.entropy(discrete(3), {"logits": np.zeros((2, 4))})
     with pytest.raises(ValueError, match="bound"):
-        heads.mode(continuous(1, 0.0, 1.0), {"mean": np.zeros((2, 1)), "log_std": np.zeros((2, 1))}, bound="sigmoid")
+        heads.mode(
+            continuous(1, 0.0, 1.0), {"mean": np.zeros((2, 1)), "log_std": np.zeros((2, 1))}, bound="sigmoid"
+        )

@@ -35,8 +35,12 @@ _PARAMS = {}
 
 def params_of(policy, seed=0):
     """Random parameters of the policy's structure (see _util.random_params), cached per config."""
-    k = (dataclasses.replace(policy.config, comm_blocked=False, deterministic_scheduler="sample", variant="reference"),
-         seed)
+    k = (
+        dataclasses.replace(
+            policy.config, comm_blocked=False, deterministic_scheduler="sample", variant="reference"
+        ),
+        seed,
+    )
     if k not in _PARAMS:
         _PARAMS[k] = random_params(policy, seed, scale=0.4)
     return _PARAMS[k]
@@ -46,13 +50,18 @@ def inputs(seed=0, alive=(1, 1, 0, 1)):
     """NumPy inputs of one env (no eager JAX ops on the test side: each would cost a compile)."""
     rng = np.random.default_rng(seed)
     obs = rng.standard_normal((N, OBS), np.float32)
-    carry = {"h": 0.5 * rng.standard_normal((N, 16), np.float32), "c": 0.5 * rng.standard_normal((N, 16), np.float32)}
+    carry = {
+        "h": 0.5 * rng.standard_normal((N, 16), np.float32),
+        "c": 0.5 * rng.standard_normal((N, 16), np.float32),
+    }
     return obs, np.asarray(alive, np.float32), carry
 
 
 @fast_jit
 def _gumbels(seed):
-    ks = jax.random.split(jax.random.key(seed), 4)  # MagicNet's split: scheduler 1, scheduler 2, noise 0, noise 1
+    ks = jax.random.split(
+        jax.random.key(seed), 4
+    )  # MagicNet's split: scheduler 1, scheduler 2, noise 0, noise 1
     return jax.random.gumbel(ks[0], (N, N, 2)), jax.random.gumbel(ks[1], (N, N, 2))
 
 
@@ -82,8 +91,16 @@ def test_param_count_pp_medium_exact_with_blocks():
 
 
 def test_param_count_grf_and_pp_hard():
-    assert count_params(shapes_count(make_policy("magic", grf(), obs_size=25, action_spec=discrete(19)), 3)) == 241_782
-    assert count_params(shapes_count(make_policy("magic", pp_hard(), obs_size=3636, action_spec=discrete(5)), 10)) == 667_240
+    assert (
+        count_params(shapes_count(make_policy("magic", grf(), obs_size=25, action_spec=discrete(19)), 3))
+        == 241_782
+    )
+    assert (
+        count_params(
+            shapes_count(make_policy("magic", pp_hard(), obs_size=3636, action_spec=discrete(5)), 10)
+        )
+        == 667_240
+    )
     # no scheduler parameters exist without a learned graph (TJ)
     tj_shapes = shapes_count(make_policy("magic", tj(), obs_size=137, action_spec=discrete(2)))
     assert not any(k.startswith(("sub_scheduler", "gat_encoder")) for k in tj_shapes)
@@ -165,7 +182,9 @@ def _loss(policy, params, obs, alive, carry, key):
 def _grads(cfg):
     policy = policy_of(cfg)
     obs, alive, carry = inputs(3, alive=(1, 1, 1, 1))
-    g = fast_jit(jax.grad(lambda p, o, a, c: _loss(policy, p, o, a, c, 5)))(params_of(policy), obs, alive, carry)
+    g = fast_jit(jax.grad(lambda p, o, a, c: _loss(policy, p, o, a, c, 5)))(
+        params_of(policy), obs, alive, carry
+    )
     return jax.device_get(g)
 
 
@@ -206,7 +225,9 @@ def test_first_graph_complete_with_learned_second_graph():
 # --- masking and symmetry ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("cfg", [small(), small(tj), small(grf, variant="paper")], ids=["pp_medium", "tj", "paper"])
+@pytest.mark.parametrize(
+    "cfg", [small(), small(tj), small(grf, variant="paper")], ids=["pp_medium", "tj", "paper"]
+)
 def test_dead_agent_observation_has_no_effect(cfg):
     policy = policy_of(cfg)
     params = params_of(policy)
@@ -221,7 +242,9 @@ def test_dead_agent_observation_has_no_effect(cfg):
     for a, b in [(out.dist["logits"], out2.dist["logits"]), (out.value, out2.value), (new["h"], new2["h"])]:
         np.testing.assert_allclose(np.asarray(a)[live], np.asarray(b)[live], rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(out.graphs), np.asarray(out2.graphs))
-    assert not np.allclose(np.asarray(out.value)[2], np.asarray(out2.value)[2])  # the dead agent itself did change
+    assert not np.allclose(
+        np.asarray(out.value)[2], np.asarray(out2.value)[2]
+    )  # the dead agent itself did change
 
 
 def test_permutation_equivariance():
@@ -241,7 +264,9 @@ def test_permutation_equivariance():
         found = True
         pc = jax.tree.map(lambda x: x[perm], carry)
         outp, newp = apply_fn(policy)(params, obs[perm], alive[perm], pc, 1, deterministic=True)
-        np.testing.assert_allclose(np.asarray(outp.dist["logits"]), np.asarray(out.dist["logits"])[perm], atol=1e-5)
+        np.testing.assert_allclose(
+            np.asarray(outp.dist["logits"]), np.asarray(out.dist["logits"])[perm], atol=1e-5
+        )
         np.testing.assert_allclose(np.asarray(outp.value), np.asarray(out.value)[perm], atol=1e-5)
         np.testing.assert_allclose(np.asarray(newp["h"]), np.asarray(new["h"])[perm], atol=1e-5)
         np.testing.assert_array_equal(np.asarray(outp.graphs), g[:, perm][:, :, perm])
@@ -253,7 +278,9 @@ def test_deterministic_modes():
     ref_policy = policy_of(small())  # the reference: graphs stay sampled in deterministic mode
     arg_policy = policy_of(small(deterministic_scheduler="argmax"))
     params = params_of(ref_policy)
-    g_ref = [apply_fn(ref_policy)(params, obs, alive, carry, s, deterministic=True)[0].graphs for s in range(4)]
+    g_ref = [
+        apply_fn(ref_policy)(params, obs, alive, carry, s, deterministic=True)[0].graphs for s in range(4)
+    ]
     assert any(not np.array_equal(g_ref[0], g) for g in g_ref[1:])
     outs = [apply_fn(arg_policy)(params, obs, alive, carry, s, deterministic=True)[0] for s in range(2)]
     np.testing.assert_array_equal(np.asarray(outs[0].graphs), np.asarray(outs[1].graphs))

@@ -11,13 +11,27 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from magic_mj.policies import METHODS, CommNetConfig, GACommConfig, IC3NetConfig, TarMACConfig, count_params, heads
+from magic_mj.policies import (
+    METHODS,
+    CommNetConfig,
+    GACommConfig,
+    IC3NetConfig,
+    TarMACConfig,
+    count_params,
+    heads,
+)
 from magic_mj.policies import make_policy as _make
 from magic_mj.spaces import continuous, discrete
 from tests.policies._util import apply_fn, fast_jit, random_params, run_many, tree_close
 
 N, OBS, HID, SPEC = 4, 7, 16, discrete(3)
-SMALL_MAGIC = {"hid_size": HID, "gat_hid_size": 4, "gat_num_heads": 2, "ge_num_heads": 2, "gat_encoder_out_size": 8}
+SMALL_MAGIC = {
+    "hid_size": HID,
+    "gat_hid_size": 4,
+    "gat_num_heads": 2,
+    "ge_num_heads": 2,
+    "gat_encoder_out_size": 8,
+}
 CONFIGS = {
     "magic": None,
     "nocomm": None,
@@ -47,11 +61,19 @@ def params(method):
 def scen(policy, seed=0, alive=(1, 1, 0, 1), gate=(1, 1, 1, 1), key=0, **kw):
     """One environment's inputs, as NumPy (see _util.run_many); `key` is an int seed."""
     rng = np.random.default_rng(seed)
-    carry = {"h": 0.5 * rng.standard_normal((N, HID), np.float32), "c": 0.5 * rng.standard_normal((N, HID), np.float32)}
+    carry = {
+        "h": 0.5 * rng.standard_normal((N, HID), np.float32),
+        "c": 0.5 * rng.standard_normal((N, HID), np.float32),
+    }
     if "gate" in _carry_keys(policy):
         carry["gate"] = np.asarray(gate, np.int32)
-    return {"obs": rng.standard_normal((N, OBS), np.float32), "alive": np.asarray(alive, np.float32), "carry": carry,
-            "key": key, **kw}
+    return {
+        "obs": rng.standard_normal((N, OBS), np.float32),
+        "alive": np.asarray(alive, np.float32),
+        "carry": carry,
+        "key": key,
+        **kw,
+    }
 
 
 def _carry_keys(policy):
@@ -92,7 +114,8 @@ def test_partial_link_mask_cuts_exactly_those_links(method):
     h2[1:] += 1.0
     s2 = with_carry({**s, "obs": obs2}, h=h2)
     (out, _), (out2, _), (free, _), (free2, _) = run_many(
-        policy, params(method), [s, s2, {**s, "link": None}, {**s2, "link": None}])
+        policy, params(method), [s, s2, {**s, "link": None}, {**s2, "link": None}]
+    )
     g = np.asarray(out.graphs)
     assert np.all(g[:, 0, 1:] == 0) and np.all(g[:, 1:, 0] == 0) and g[:, 1:, 1:].sum() > 0
     # agent 0 is cut off: what the others observe or hold can't reach it ...
@@ -110,8 +133,12 @@ def test_dead_agent_has_no_influence_and_no_edges(method):
     s2 = with_carry({**s, "obs": obs2}, h=h2, c=c2)
     (out, new), (out2, new2) = run_many(policy, params(method), [s, s2])
     live = _live(s)
-    for a, b in [(out.dist["logits"], out2.dist["logits"]), (out.value, out2.value), (new["h"], new2["h"]),
-                 (out.comm_logp, out2.comm_logp)]:
+    for a, b in [
+        (out.dist["logits"], out2.dist["logits"]),
+        (out.value, out2.value),
+        (new["h"], new2["h"]),
+        (out.comm_logp, out2.comm_logp),
+    ]:
         np.testing.assert_allclose(np.asarray(a)[live], np.asarray(b)[live], rtol=1e-5, atol=1e-6)
     g = np.asarray(out.graphs)
     assert g.shape == (policy.n_rounds, N, N)
@@ -133,7 +160,13 @@ def test_permutation_equivariance(method):
     pairs = []
     for seed in range(4):
         s = scen(policy, 5 + seed, gate=(1, 0, 1, 1))
-        sp = {**s, "obs": pm(s["obs"]), "alive": pm(s["alive"]), "carry": jax.tree.map(pm, s["carry"]), "key": 9}
+        sp = {
+            **s,
+            "obs": pm(s["obs"]),
+            "alive": pm(s["alive"]),
+            "carry": jax.tree.map(pm, s["carry"]),
+            "key": 9,
+        }
         pairs += [s, sp]
     outs = run_many(policy, params(method), pairs, deterministic=True)
     nontrivial = 0
@@ -141,9 +174,14 @@ def test_permutation_equivariance(method):
         (out, new), (outp, newp) = outs[2 * k], outs[2 * k + 1]
         live = _live(pairs[2 * k])
         nontrivial += 0 < np.asarray(out.graphs)[:, live][:, :, live].mean() < 1
-        want = out.replace(dist=jax.tree.map(pm, out.dist), value=pm(out.value), comm_action=pm(out.comm_action),
-                           comm_logp=pm(out.comm_logp), comm_entropy=pm(out.comm_entropy),
-                           graphs=out.graphs[:, perm][:, :, perm])
+        want = out.replace(
+            dist=jax.tree.map(pm, out.dist),
+            value=pm(out.value),
+            comm_action=pm(out.comm_action),
+            comm_logp=pm(out.comm_logp),
+            comm_entropy=pm(out.comm_entropy),
+            graphs=out.graphs[:, perm][:, :, perm],
+        )
         tree_close((outp, newp), (want, jax.tree.map(pm, new)), atol=1e-5)
     assert method == "commnet" or nontrivial > 0  # the graphs were neither empty nor complete
 
@@ -176,8 +214,10 @@ def test_batched_envs_are_independent_and_typed(method):
     assert out.comm_action.dtype == jnp.int32 and out.comm_logp.dtype == jnp.float32
     init = jax.eval_shape(lambda: policy.initial_carry(N))
     assert jax.tree.structure(new) == jax.tree.structure(init)
-    assert all(a.dtype == b.dtype and a.shape == b.shape
-               for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(init), strict=True))
+    assert all(
+        a.dtype == b.dtype and a.shape == b.shape
+        for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(init), strict=True)
+    )
 
 
 @pytest.mark.parametrize("method", ["commnet", "ic3net", "tarmac", "gacomm"])  # MAGIC: test_magic.py
@@ -226,8 +266,11 @@ def test_baseline_parameter_counts_pp_medium_sizes():
     assert n("ic3net", IC3NetConfig()) == base + 258
     assert n("tarmac", TarMACConfig()) == base + 258 + 2 * (128 * 16 + 16) + (128 * 128 + 128)
     bilstm = 2 * (4 * 256 * (256 + 256) + 8 * 256)
-    assert n("gacomm", GACommConfig()) == (936 * 128 + 128) + lstm + bilstm + (512 * 2 + 2) + 2 * (128 * 16 + 16) + (
-        256 * 5 + 5) + 257 == 1_311_400
+    assert (
+        n("gacomm", GACommConfig())
+        == (936 * 128 + 128) + lstm + bilstm + (512 * 2 + 2) + 2 * (128 * 16 + 16) + (256 * 5 + 5) + 257
+        == 1_311_400
+    )
 
 
 # --- CommNet / IC3Net ---------------------------------------------------------------------------
@@ -238,11 +281,15 @@ _INTER = {}
 
 def _intermediates(policy, p, s):
     if policy not in _INTER:
-        _INTER[policy] = fast_jit(lambda p, o, a, c, k: policy.apply_with_intermediates(p, o, a, c, jax.random.key(k)))
+        _INTER[policy] = fast_jit(
+            lambda p, o, a, c, k: policy.apply_with_intermediates(p, o, a, c, jax.random.key(k))
+        )
     return jax.device_get(_INTER[policy](p, s["obs"], s["alive"], s["carry"], s["key"]))
 
 
-@pytest.mark.parametrize("method,alive,gate", [("commnet", (1, 1, 0, 1), None), ("ic3net", (1, 1, 1, 1), (1, 1, 0, 1))])
+@pytest.mark.parametrize(
+    "method,alive,gate", [("commnet", (1, 1, 0, 1), None), ("ic3net", (1, 1, 1, 1), (1, 1, 0, 1))]
+)
 def test_commnet_message_is_mean_of_other_talking_agents(method, alive, gate):
     """CommNet: message to i = sum over the other alive j of h_j / (n_alive - 1). IC3Net: a
     closed gate masks the agent as sender AND receiver (the count n_alive still includes it)."""
@@ -278,7 +325,9 @@ def test_commnet_sum_mode_and_ic3net_closed_gate_hides_the_agent():
     g = np.asarray(a.graphs[0])
     assert np.all(g[2] == 0) and np.all(g[:, 2] == 0) and g[0, 1] == 1
     np.testing.assert_allclose(np.asarray(b.value)[[0, 1, 3]], np.asarray(a.value)[[0, 1, 3]], atol=1e-6)
-    assert np.abs(np.asarray(d.value) - np.asarray(c.value))[[0, 1, 3]].max() > 1e-5  # once open, it reaches them
+    assert (
+        np.abs(np.asarray(d.value) - np.asarray(c.value))[[0, 1, 3]].max() > 1e-5
+    )  # once open, it reaches them
 
 
 @pytest.mark.parametrize("method", ["ic3net", "tarmac"])
@@ -294,7 +343,9 @@ def test_gate_is_kept_for_the_next_step_and_rescored(method):
     flipped = 1 - out.comm_action
     out_f, new_f = apply_fn(policy)(p, s["obs"], s["alive"], s["carry"], s["key"], comm_action=flipped)
     np.testing.assert_array_equal(np.asarray(new_f["gate"]), np.asarray(flipped))
-    np.testing.assert_allclose(np.exp(np.asarray(out.comm_logp)) + np.exp(np.asarray(out_f.comm_logp)), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(
+        np.exp(np.asarray(out.comm_logp)) + np.exp(np.asarray(out_f.comm_logp)), 1.0, rtol=1e-5
+    )
     ent = -(np.exp(out.comm_logp) * out.comm_logp + np.exp(out_f.comm_logp) * out_f.comm_logp)
     np.testing.assert_allclose(np.asarray(out.comm_entropy), np.asarray(ent), rtol=1e-5)
     tree_close(out.dist, out_f.dist, atol=1e-6)  # re-scoring the gate doesn't change this step's actions
@@ -324,7 +375,9 @@ def test_tarmac_attention_rows_sum_to_one_over_allowed_senders():
     out, _, inter = _intermediates(policy, params("tarmac"), s)
     atts = np.asarray(inter["attention"])
     assert atts.shape == (2, N, N)  # two rounds
-    allowed = np.asarray(s["alive"]) * np.asarray(s["carry"]["gate"])  # senders: alive and talking, self included
+    allowed = np.asarray(s["alive"]) * np.asarray(
+        s["carry"]["gate"]
+    )  # senders: alive and talking, self included
     for att in atts:
         np.testing.assert_allclose(att.sum(-1), 1.0, rtol=1e-5)  # every receiver has a sender
         assert np.all(att[:, allowed == 0] == 0)
@@ -349,6 +402,8 @@ def test_gacomm_hard_mask_zeros_the_soft_weights():
         found |= bool(0 < hard.mean() < 0.75)
     assert found  # some of the sampled graphs were neither empty nor complete
     complete = make("gacomm", comm_action_one=True)
-    [(out1, _)] = run_many(complete, params("gacomm"), [{**base, "alive": np.asarray([1, 0, 1, 1], np.float32)}])
+    [(out1, _)] = run_many(
+        complete, params("gacomm"), [{**base, "alive": np.asarray([1, 0, 1, 1], np.float32)}]
+    )
     want = (1 - np.eye(N)) * np.outer([1, 0, 1, 1], [1, 0, 1, 1])
     np.testing.assert_array_equal(np.asarray(out1.graphs[0]), want)

@@ -39,14 +39,22 @@ def test_lstm_cell_matches_torch_formula_and_parameter_count():
     x, h, c = (rng.standard_normal(shape).astype(np.float32) for shape in ((3, d), (3, hid), (3, hid)))
     p = init(cell, x, h, c, seed=4)
     assert {k: v.shape for k, v in p.items()} == {
-        "kernel_ih": (d, 4 * hid), "kernel_hh": (hid, 4 * hid), "bias_ih": (4 * hid,), "bias_hh": (4 * hid,)}
+        "kernel_ih": (d, 4 * hid),
+        "kernel_hh": (hid, 4 * hid),
+        "bias_ih": (4 * hid,),
+        "bias_hh": (4 * hid,),
+    }
     assert sum(v.size for v in p.values()) == 4 * hid * (d + hid) + 2 * 4 * hid
     bound = 1 / math.sqrt(hid)
     for v in p.values():
         assert np.abs(np.asarray(v)).max() <= bound
     h2, c2 = fast_jit(lambda q: cell.apply({"params": q}, x, h, c))(p)
-    wh, wc = ref.lstm_cell(*(np.asarray(v, np.float64) for v in (x, h, c, p["kernel_ih"], p["kernel_hh"], p["bias_ih"],
-                                                                  p["bias_hh"])))
+    wh, wc = ref.lstm_cell(
+        *(
+            np.asarray(v, np.float64)
+            for v in (x, h, c, p["kernel_ih"], p["kernel_hh"], p["bias_ih"], p["bias_hh"])
+        )
+    )
     np.testing.assert_allclose(np.asarray(h2), wh, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(c2), wc, rtol=1e-5, atol=1e-6)
 
