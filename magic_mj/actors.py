@@ -65,7 +65,8 @@ def policy_actor(policy, params, env: Env, deterministic: bool = False, link_mas
     """A trained policy: samples (or takes the mode of) its action distribution per agent.
 
     The recurrent carry is reset where an episode starts (state.t == 0).
-    link_mask_fn(key, batch) -> [B, n, n] optional communication-link mask (message dropout).
+    link_mask_fn(key, one env's state) -> [n, n] optional communication-link mask (message dropout),
+    as `randomize.link_mask_fn` makes.
     """
     from magic_mj.policies import heads
 
@@ -84,7 +85,7 @@ def policy_actor(policy, params, env: Env, deterministic: bool = False, link_mas
             lambda f, c: jnp.where(start.reshape((-1,) + (1,) * (c.ndim - 1)), f, c), fresh, carry
         )
         k_pol, k_act, k_link = jax.random.split(key, 3)
-        link = None if link_mask_fn is None else link_mask_fn(k_link, batch)
+        link = None if link_mask_fn is None else jax.vmap(link_mask_fn)(jax.random.split(k_link, batch), states)
 
         def one(obs, alive, c, k, lm):
             return policy.apply(

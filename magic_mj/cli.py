@@ -122,7 +122,15 @@ def cmd_train(a: Train) -> int:
     if a.time_budget is not None:
         budget = a.time_budget
         callbacks.append(lambda u, row: row["time_s"] >= budget)
-    summary = train_lib.run_training(recipe.train, env, policy, out, resume=a.resume, progress=a.progress, callbacks=callbacks)
+    from magic_mj import randomize
+
+    dr = getattr(getattr(env, "cfg", None), "randomize", None)
+    link_fn = randomize.link_mask_fn(dr) if dr is not None else None
+    if dr is not None and dr.message_noise > 0 and recipe.train.message_noise == 0:
+        recipe = dataclasses.replace(recipe, train=dataclasses.replace(recipe.train, message_noise=dr.message_noise))
+    summary = train_lib.run_training(
+        recipe.train, env, policy, out, resume=a.resume, progress=a.progress, callbacks=callbacks, link_mask_fn=link_fn
+    )
     final = summary.get("final", {})
     print(json.dumps({"out": str(out), "updates": summary["updates"], "env_steps": summary["env_steps"],
                       "env_sps": summary["env_sps"], "success": final.get("success"),

@@ -107,7 +107,7 @@ def run_episodes(
         init = (states, carry, jnp.zeros(batch, bool), jnp.zeros((batch, rounds)), jnp.zeros(batch))
         (states, _, finished, dens_sum, steps), trace = jax.lax.scan(body, init, jax.random.split(k_run, T))
         density = dens_sum / jnp.maximum(steps, 1)[:, None]
-        return states.metrics, density, steps, trace, states.physics.qpos
+        return states.metrics, density, steps, trace
 
     wave = jax.jit(wave)
     keys = jax.random.split(jax.random.key(seed), waves)
@@ -212,3 +212,102 @@ def marl_eval_json(env_name: str, task: str, algo: str, runs: dict[int, dict[str
             "absolute_metrics": lists,
         }
     return {env_name: {task: {algo: body}}}
+
+
+# --- the `magic-mj eval` command -------------------------------------------------------------------
+
+HEADLINE = ("success", "steps_taken", "return")
+
+
+def _evaluate_actor(env, actor, episodes: int, seeds: int, batch: int) -> dict[str, Any]:
+    per_seed = [run_episodes(env, actor, episodes, batch=batch, seed=1000 + s) for s in range(seeds)]
+    out: dict[str, Any] = {"episodes": episodes * seeds, "seeds": seeds}
+    for name in HEADLINE:
+        if name in per_seed[0].metrics:
+            out[name] = summarize([r.metrics[name] for r in per_seed])
+    allm = {k: np.concatenate([r.metrics[k] for r in per_seed]) for k in per_seed[0].metrics}
+    if "control_steps" in allm:
+        out["feasibility"] = feasibility_rates(allm)
+    dens = np.concatenate([r.density for r in per_seed])
+    if actor.n_rounds:
+        out["graph_density"] = [float(x) for x in dens.mean(axis=0)]
+    out["other_metrics"] = {k: float(v.mean()) for k, v in allm.items() if k not in HEADLINE and not k.startswith("feas/")}
+    out["_per_seed"] = {s: {k: r.metrics[k] for k in HEADLINE if k in r.metrics} for s, r in enumerate(per_seed)}
+    return out
+
+
+def evaluate_run(
+    run: str | None = None,
+    policy: str = "run",
+    task: str | None = None,
+    episodes: int = 200,
+    seeds: int = 1,
+    mode: str = "both",
+    batch: int = 256,
+    out: str | None = None,
+    task_overrides: dict | None = None,
+) -> dict[str, Any]:
+    """Evaluate a run directory (or the scripted/random baseline of `task`); see `magic-mj eval`."""
+    import json
+    import pathlib
+
+    from magic_mj import actors, runs
+    from magic_mj.learn import checkpoint as ckpt_lib
+    from magic_mj.tasks.registry import make
+
+    if episodes < 1 or seeds < 1:
+        raise ValueError("episodes and seeds must be >= 1")
+    if mode not in ("both", "deterministic", "stochastic"):
+        raise ValueError(f"unknown mode {mode!r}; choose both, deterministic or stochastic")
+    if out is not None:
+        ckpt_lib.ensure_writable_dir(pathlib.Path(out).parent if pathlib.Path(out).suffix else out)
+    overrides = task_overrides or {}
+    result: dict[str, Any] = {}
+    if policy == "run":
+        if run is None:
+            raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
+        loaded = runs.load_run(run, task=task, **overrides)
+        env = loaded.env
+        algo = loaded.recipe.method
+        modes = ("deterministic", "stochastic") if mode == "both" else (mode,)
+        for m in modes:
+            actor = actors.policy_actor(loaded.policy, loaded.params, env, deterministic=(m == "deterministic"))
+            result[m] = _evaluate_actor(env, actor, episodes, seeds, batch)
+    elif policy in ("scripted", "random"):
+        env = make(task or "soccer-3v2", **overrides)
+        algo = policy
+        actor = actors.scripted_actor(env) if policy == "scripted" else actors.random_actor(env)
+        result[policy] = _evaluate_actor(env, actor, episodes, seeds, batch)
+    else:
+        raise ValueError(f"unknown policy {policy!r}; choose run, scripted or random")
+    per_seed = {m: r.pop("_per_seed") for m, r in result.items()}
+    summary = {"task": env.name, "algo": algo, "run": run, "results": result}
+    if out is not None:
+        path = pathlib.Path(out)
+        if not path.suffix:
+            path = path / "eval.json"
+        ckpt_lib.atomic_write_text(path, json.dumps(summary, indent=2))
+        m0 = next(iter(per_seed))
+        me = marl_eval_json("magic_mj", env.name, algo.replace(",", "_"), per_seed[m0])
+        ckpt_lib.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), json.dumps(me))
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    lines = [f"{summary['task']}  ({summary['algo']})"]
+    for mode, r in summary["results"].items():
+        parts = []
+        for name in HEADLINE:
+            if name in r:
+                s = r[name]
+                parts.append(f"{name} {s['mean']:.3f} (IQM {s['iqm']:.3f}, 95% CI {s['iqm_ci_low']:.3f}-{s['iqm_ci_high']:.3f})")
+        lines.append(f"  {mode:13} " + "; ".join(parts))
+        if "feasibility" in r:
+            f = r["feasibility"]
+            lines.append(
+                f"  {'':13} feasible steps {100 * f['clean_step_rate']:.2f}% (boundary {100 * f['boundary_step_rate']:.2f}%, "
+                f"collision {100 * f['collision_step_rate']:.2f}%, wheel limit {100 * f['wheel_limit_step_rate']:.2f}%)"
+            )
+        if "graph_density" in r:
+            lines.append(f"  {'':13} graph density per round {', '.join(f'{d:.3f}' for d in r['graph_density'])}")
+    return "\n".join(lines)

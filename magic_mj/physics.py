@@ -69,6 +69,10 @@ class Physics:
             self._pos_idx = jnp.asarray(adr[:, None] + np.arange(3)[None])
             self._quat_idx = jnp.asarray(adr[:, None] + 3 + np.arange(4)[None])
             self._vel_idx = jnp.asarray(vadr[:, None] + np.arange(6)[None])
+        self._chassis = jnp.asarray(scene.robot_body)
+        self._drive_ids = jnp.asarray(scene.drive_actuator)
+        self._grip_ids = jnp.asarray(scene.grip_actuator) if self.planar else None
+        self._tyre_ids = None if self.planar else jnp.asarray(scene.tyre_geom)
         self.has_ball = scene.ball_qpos_adr >= 0
         if self.has_ball:
             self._ball_q = jnp.asarray(scene.ball_qpos_adr + np.arange(2))
@@ -109,6 +113,44 @@ class Physics:
 
         d, _ = jax.lax.scan(substep, d, None, length=self.n_substeps)
         return PhysicsState(qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart)
+
+    def randomized_model(self, s: dict[str, jax.Array]) -> mjx.Model:
+        """The model with one environment's domain-randomization factors (`randomize.sample_scales`)
+        applied; called inside vmap, it gives every environment its own model variant."""
+        m = self.model
+        mass, fric = s["mass"], s["friction"]
+        body_mass = m.body_mass.at[self._chassis].multiply(mass)
+        body_inertia = m.body_inertia.at[self._chassis].multiply(mass[:, None])
+        dof_damping = m.dof_damping
+        if self.has_ball:
+            b = self.scene.ball_body
+            body_mass = body_mass.at[b].multiply(s["ball_mass"])
+            body_inertia = body_inertia.at[b].multiply(s["ball_mass"])
+            dof_damping = dof_damping.at[self._ball_v].multiply(s["ball_damping"])
+        gain = m.actuator_gainprm.at[self._drive_ids, 0].multiply(s["motor_gain"][:, None])
+        bias = m.actuator_biasprm.at[self._drive_ids, 2].multiply(s["motor_gain"][:, None])
+        limit = s["force_limit"]
+        if self.planar:
+            # Traction is friction-limited: its cap scales with friction and with the robot's weight.
+            traction = (fric * mass)[:, None, None]
+            frange = m.actuator_forcerange.at[self._drive_ids].multiply(traction * limit[:, None, None])
+            frange = frange.at[self._grip_ids].multiply(traction)
+            gear = m.actuator_gear.at[self._drive_ids, 0].divide(s["wheel_radius"])
+            geom_friction = m.geom_friction
+        else:
+            frange = m.actuator_forcerange.at[self._drive_ids].multiply(limit[:, None, None])
+            gear = m.actuator_gear
+            geom_friction = m.geom_friction.at[self._tyre_ids, 0].multiply(fric[:, None])
+        return m.replace(
+            body_mass=body_mass,
+            body_inertia=body_inertia,
+            dof_damping=dof_damping,
+            actuator_gainprm=gain,
+            actuator_biasprm=bias,
+            actuator_forcerange=frange,
+            actuator_gear=gear,
+            geom_friction=geom_friction,
+        )
 
     # --- readouts ------------------------------------------------------------------------------
     def robot_poses(self, state: PhysicsState) -> jax.Array:

@@ -116,6 +116,10 @@ class Scene:
     """[n_robots] address of each robot's first qvel."""
     drive_actuator: np.ndarray
     """[n_robots, 2] actuator ids of the left and right wheel motors."""
+    grip_actuator: np.ndarray
+    """[n_robots, 2] actuator ids of the lateral tyre grip (planar; -1 in the wheeled model)."""
+    tyre_geom: np.ndarray
+    """[n_robots, 2] geom ids of the tyres (wheeled; -1 in the planar model)."""
     hull_geom: np.ndarray
     """[n_robots] geom id of each robot's collision hull."""
     robot_body: np.ndarray
@@ -375,6 +379,9 @@ def build(cfg: SceneConfig) -> Scene:
     def aid(name):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
 
+    def gid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
     first_joint = "x" if cfg.fidelity == "planar" else "root"
     joints = [jid(p + first_joint) for p in names]
     ball_q = ball_v = ball_geom = ball_body = -1
@@ -389,6 +396,8 @@ def build(cfg: SceneConfig) -> Scene:
         robot_qpos_adr=np.array([model.jnt_qposadr[j] for j in joints], np.int32),
         robot_qvel_adr=np.array([model.jnt_dofadr[j] for j in joints], np.int32),
         drive_actuator=np.array([[aid(p + "drive_l"), aid(p + "drive_r")] for p in names], np.int32),
+        grip_actuator=np.array([[aid(p + "grip_l"), aid(p + "grip_r")] for p in names], np.int32),
+        tyre_geom=np.array([[gid(p + "tyre_l"), gid(p + "tyre_r")] for p in names], np.int32),
         hull_geom=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, p + "hull") for p in names], np.int32),
         robot_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "chassis") for p in names], np.int32),
         ball_qpos_adr=ball_q,

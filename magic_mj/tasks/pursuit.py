@@ -277,21 +277,23 @@ class Pursuit(RobotTask):
 
     # --- the scripted search heuristic, the sanity baseline -----------------------------------
     def scripted_action(self, state) -> jax.Array:
-        """Lane sweep: predator i sweeps its own horizontal lane end to end; a predator that sees
-        the prey goes to it; one that sees an arrived predator (the prey is near it) goes there.
-        Uses only what each predator could see, plus its lane number."""
+        """Lane sweep: predators sweep horizontal lanes end to end at top speed, each pass moving two
+        lanes on, so that together they cover the arena within a few passes; a predator that sees the
+        prey goes to it, one that sees an arrived predator (the prey is near it) goes there. Uses only
+        what each predator could see, plus its own index and the clock."""
         c = self.cfg
         poses = self.physics.robot_poses(state.physics)[: self.n_predators]
         rule: PursuitRule = state.task.rule
         prey = self._prey_pos(state.physics, rule)
         n = self.n_predators
         x0, x1, y0, y1 = robot.ARENA_BOUNDS
-        lane_y = y0 + (jnp.arange(n) + 0.5) * (y1 - y0) / n
-        # Sweep direction flips every time a predator reaches an end of its lane.
-        period = 2 * (x1 - x0 - 0.3) / (0.8 * robot.MAX_LINEAR_SPEED)
+        idx = jnp.arange(n)
+        pass_time = (x1 - x0 - 0.3) / robot.MAX_LINEAR_SPEED
         tsec = state.t * c.action.decision_every * robot.CONTROL_DT
-        phase = (tsec / period + jnp.arange(n) / n) % 1.0
-        sweep_x = jnp.where(phase < 0.5, x1 - 0.15, x0 + 0.15)
+        passes = jnp.floor(tsec / pass_time).astype(jnp.int32)
+        lane = (idx + 2 * passes) % n
+        lane_y = y0 + (lane + 0.5) * (y1 - y0) / n
+        sweep_x = jnp.where((idx + passes) % 2 == 0, x1 - 0.15, x0 + 0.15)
         target = jnp.stack([sweep_x, lane_y], axis=1)
         sees_prey = jnp.linalg.norm(poses[:, :2] - prey, axis=1) <= c.vision_radius
         arrived = rule.arrived[:n]
@@ -300,6 +302,6 @@ class Pursuit(RobotTask):
         nearest_arrived = jnp.argmin(jnp.where(sees_arrived, d_pp, jnp.inf), axis=1)
         target = jnp.where(jnp.any(sees_arrived, axis=1)[:, None], poses[nearest_arrived, :2], target)
         target = jnp.where(sees_prey[:, None], prey[None], target)
-        wheels = controllers.goto(poses, target, 0.8)
+        wheels = controllers.goto(poses, target, 1.0)
         full = jnp.zeros((self.n_agents, 2)).at[:n].set(wheels)
         return wheels_to_action(c.action, full)

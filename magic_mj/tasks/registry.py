@@ -20,7 +20,7 @@ import dataclasses
 import re
 from collections.abc import Callable
 
-from magic_mj import actions, robot
+from magic_mj import actions, randomize, robot
 from magic_mj.tasks import pursuit, soccer
 from magic_mj.tasks.base import Env
 
@@ -35,7 +35,8 @@ def _apply_overrides(cfg, overrides: dict, name: str):
     top = {f.name for f in dataclasses.fields(cfg)}
     act = {f.name for f in dataclasses.fields(actions.ActionConfig)}
     phys = {f.name for f in dataclasses.fields(robot.PhysicalParams)}
-    direct, a_over, p_over = {}, {}, {}
+    rand = {f.name for f in dataclasses.fields(randomize.DomainRandomization)}
+    direct, a_over, p_over, r_over = {}, {}, {}, {}
     for key, value in overrides.items():
         if key in top:
             direct[key] = value
@@ -43,8 +44,10 @@ def _apply_overrides(cfg, overrides: dict, name: str):
             a_over[key] = value
         elif key in phys:
             p_over[key] = value
+        elif key in rand and hasattr(cfg, "randomize"):
+            r_over[key] = value
         else:
-            valid = sorted(top | act | phys)
+            valid = sorted(top | act | phys | (rand if hasattr(cfg, "randomize") else set()))
             raise ValueError(f"{name}: unknown override {key!r}; valid overrides: {', '.join(valid)}")
     if "shaping" in direct and isinstance(direct["shaping"], dict):
         direct["shaping"] = tuple(direct["shaping"].items())
@@ -55,10 +58,12 @@ def _apply_overrides(cfg, overrides: dict, name: str):
         a_over["primitives"] = tuple(a_over["primitives"])
     base_action = direct.pop("action", cfg.action)
     base_params = direct.pop("params", cfg.params)
+    base_rand = direct.pop("randomize", cfg.randomize)
     cfg = dataclasses.replace(
         cfg,
         action=dataclasses.replace(base_action, **a_over),
         params=dataclasses.replace(base_params, **p_over),
+        randomize=dataclasses.replace(base_rand, **r_over),
         **direct,
     )
     return cfg

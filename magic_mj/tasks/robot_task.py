@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from magic_mj import actions, feasibility, robot
+from magic_mj import randomize as dr_lib
 from magic_mj import scene as scene_lib
 from magic_mj.physics import Physics, PhysicsState
 from magic_mj.tasks.base import Env, EnvState
@@ -46,6 +47,10 @@ class RobotTaskState:
     """The task's rule state (pytree)."""
     last_wheels: jax.Array
     """[n_agents, 2] the clipped wheel speeds the learners' robots got last control step."""
+    dr: dict[str, jax.Array]
+    """This episode's domain-randomization factors (`randomize.sample_scales`; empty when off)."""
+    pending: jax.Array
+    """[latency, n_agents, 2] commands on their way to the motors (latency 0: empty)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +64,8 @@ class RobotTaskConfig:
     substeps: int | None = None
     """Physics substeps per control step (None: the scene's default for the fidelity)."""
     params: robot.PhysicalParams = robot.PhysicalParams()
+    randomize: dr_lib.DomainRandomization = dr_lib.DomainRandomization()
+    """Domain randomization, noise and latency (all off by default)."""
 
 
 class RobotTask(Env, abc.ABC):
@@ -66,6 +73,9 @@ class RobotTask(Env, abc.ABC):
 
     def __init__(self, name: str, cfg: RobotTaskConfig, scene_cfg: scene_lib.SceneConfig, agent_robot: np.ndarray):
         cfg.action.validate()
+        cfg.randomize.validate()
+        if cfg.randomize.dr_wheel_radius > 0 and cfg.fidelity != "planar":
+            raise ValueError("dr_wheel_radius is only modelled in the planar fidelity")
         if cfg.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {cfg.max_steps}")
         self.name = name
@@ -107,13 +117,21 @@ class RobotTask(Env, abc.ABC):
     def _initial_state(self, key, poses, ball, prey) -> EnvState:
         ps = self.physics.make_state(poses, ball)
         rule = self.initial_rule(poses, ball, prey)
-        task = RobotTaskState(rule=rule, last_wheels=jnp.zeros((self.n_agents, 2)))
+        dr = self.cfg.randomize
+        key, k_dr, k_obs = jax.random.split(key, 3)
+        scales = dr_lib.sample_scales(dr, k_dr, self.n_robots) if dr.dynamics_active else {}
+        task = RobotTaskState(
+            rule=rule,
+            last_wheels=jnp.zeros((self.n_agents, 2)),
+            dr=scales,
+            pending=jnp.zeros((int(dr.latency), self.n_agents, 2)),
+        )
         metrics = {k: jnp.zeros((), jnp.float32) for k in self.metric_names}
         alive = self.agent_alive(rule)
         return EnvState(
             physics=ps,
             task=task,
-            obs=self.observe(ps, task, alive, jnp.zeros((), jnp.int32)),
+            obs=self._noisy_obs(self.observe(ps, task, alive, jnp.zeros((), jnp.int32)), alive, k_obs),
             alive=alive,
             reward=jnp.zeros(self.n_agents),
             terminated=jnp.zeros((), bool),
@@ -131,20 +149,32 @@ class RobotTask(Env, abc.ABC):
         cmd = actions.to_wheel_commands(self.cfg.action, action)
         bad = ~jnp.all(jnp.isfinite(cmd), axis=-1)
         cmd = jnp.where(bad[:, None], 0.0, cmd)
-        key, k_steps = jax.random.split(state.key)
+        key, k_steps, k_obs = jax.random.split(state.key, 3)
         rule0 = state.task.rule
+        dr = self.cfg.randomize
+        model = self.physics.randomized_model(state.task.dr) if dr.dynamics_active else None
 
         def control_step(carry, k):
             ps, task, ended, success, feas_steps, feas_count = carry
+            k_script, k_noise = jax.random.split(k)
             poses = self.physics.robot_poses(ps)
-            wheels = self.scripted_wheels(ps, task.rule, k)
+            wheels = self.scripted_wheels(ps, task.rule, k_script)
             learner_cmd = self.learner_wheels(task.rule, cmd)
+            pending = task.pending
+            if dr.latency:
+                # Commands reach the motors `latency` control steps after they are issued.
+                learner_cmd, pending = pending[0], jnp.concatenate([pending[1:], learner_cmd[None]], axis=0)
             wheels = wheels.at[self._learner_robots].set(learner_cmd[self._learner_rows])
             checks = feasibility.check(poses, wheels)
+            if dr.actuation_noise > 0:
+                noise = dr.actuation_noise * robot.MAX_WHEEL_SPEED * jax.random.normal(k_noise, wheels.shape)
+                wheels = wheels + noise * self._is_learner_robot[:, None]
             clipped = robot.clip_wheels(wheels)
-            new_ps = self.physics.step(ps, clipped)
-            new_rule, term_now, succ_now = self.control_rules(new_ps, task.rule, k)
-            new_task = RobotTaskState(rule=new_rule, last_wheels=clipped[self._row_robot] * self._row_valid)
+            new_ps = self.physics.step(ps, clipped, model)
+            new_rule, term_now, succ_now = self.control_rules(new_ps, task.rule, k_script)
+            new_task = task.replace(
+                rule=new_rule, last_wheels=clipped[self._row_robot] * self._row_valid, pending=pending
+            )
             # Once the rules have ended the episode the rest of the hold is frozen.
             keep = ended
             ps = jax.tree.map(lambda a, b: jnp.where(keep, a, b), ps, new_ps)
@@ -192,7 +222,7 @@ class RobotTask(Env, abc.ABC):
         new = EnvState(
             physics=ps,
             task=task,
-            obs=self.observe(ps, task, alive, t),
+            obs=self._noisy_obs(self.observe(ps, task, alive, t), alive, k_obs),
             alive=alive,
             reward=reward,
             terminated=terminated,
@@ -202,6 +232,12 @@ class RobotTask(Env, abc.ABC):
             metrics=m,
         )
         return new, qpos_trace
+
+    def _noisy_obs(self, obs, alive, key):
+        sigma = self.cfg.randomize.obs_noise
+        if sigma <= 0:
+            return obs
+        return obs + sigma * jax.random.normal(key, obs.shape) * alive[:, None]
 
     # --- public helpers -----------------------------------------------------------------------
     def robot_poses(self, state: EnvState) -> jax.Array:

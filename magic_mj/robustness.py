@@ -1,0 +1,120 @@
+"""Robustness sweeps: success of trained policies against the level of one perturbation.
+
+    magic-mj robustness --run runs/a --run runs/b --param mass --levels 0,0.1,0.2,0.4
+
+For each run and level, the run's task is rebuilt with that perturbation (`magic_mj.randomize`;
+dynamics levels are drawn per episode as U(1 - level, 1 + level) x nominal) and the policy is
+evaluated; the result is a PNG with one line per run (mean success, 95% bootstrap interval) and
+the same numbers as JSON beside it. `--fidelity wheeled` evaluates planar-trained policies on the
+wheeled model (the transfer check).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from magic_mj import actors, evaluate, randomize, runs
+
+
+def _mean_ci(values: np.ndarray) -> dict[str, float]:
+    point, lo, hi = evaluate.bootstrap_ci([values], stat=np.mean, reps=1000)
+    return {"mean": point, "ci_low": lo, "ci_high": hi}
+
+
+def sweep(
+    run_dirs: list[str],
+    param: str,
+    levels: list[float],
+    episodes: int = 200,
+    fidelity: str | None = None,
+    out: str | None = "robustness.png",
+    batch: int = 256,
+    seed: int = 0,
+) -> dict[str, Any]:
+    field = randomize.resolve(param)
+    for level in levels:  # validate every level before any work
+        randomize.with_level(randomize.DomainRandomization(), field, level)
+    if out is not None:
+        _check_png(out)
+    result: dict[str, Any] = {"param": field, "levels": list(levels), "episodes": episodes, "runs": {}}
+    for run in run_dirs:
+        base = runs.load_run(run)
+        curve = []
+        for level in levels:
+            over = dict(base.recipe.task_overrides)
+            if fidelity is not None:
+                over["fidelity"] = fidelity
+            dr_over = {}
+            link_fn, msg_noise = None, 0.0
+            if field in ("message_dropout", "message_noise"):
+                dr = randomize.with_level(randomize.DomainRandomization(), field, level)
+                link_fn, msg_noise = randomize.link_mask_fn(dr), dr.message_noise
+            else:
+                dr_over[field] = int(round(level)) if field == "latency" else float(level)
+            loaded = runs.load_run(run, task=base.recipe.task, **{**over, **dr_over})
+            actor = actors.policy_actor(
+                loaded.policy, loaded.params, loaded.env, link_mask_fn=link_fn, message_noise=msg_noise
+            )
+            res = evaluate.run_episodes(loaded.env, actor, episodes, batch=batch, seed=seed)
+            entry = {"level": level, "success": _mean_ci(res.metrics["success"])}
+            if "control_steps" in res.metrics:
+                entry["feasibility"] = evaluate.feasibility_rates(res.metrics)
+            entry["steps_taken"] = float(res.metrics["steps_taken"].mean())
+            curve.append(entry)
+        result["runs"][run] = curve
+    if out is not None:
+        path = pathlib.Path(out)
+        _plot(result, path, fidelity)
+        from magic_mj.learn.checkpoint import atomic_write_text
+
+        atomic_write_text(path.with_suffix(".json"), json.dumps(result, indent=2))
+        result["files"] = {"plot": str(path), "json": str(path.with_suffix(".json"))}
+    return result
+
+
+def _check_png(out: str) -> None:
+    path = pathlib.Path(out)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"the robustness plot is a PNG; got {out!r}")
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise OSError(f"cannot write {out!r}: directory {str(parent)!r} does not exist")
+    probe = parent / f".{path.name}.probe"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OSError(f"cannot write {out!r}: {e}") from e
+
+
+def _plot(result: dict[str, Any], path: pathlib.Path, fidelity: str | None) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for run, curve in result["runs"].items():
+        x = [c["level"] for c in curve]
+        y = [c["success"]["mean"] for c in curve]
+        lo = [c["success"]["ci_low"] for c in curve]
+        hi = [c["success"]["ci_high"] for c in curve]
+        label = pathlib.Path(run).name
+        ax.plot(x, y, marker="o", label=label)
+        ax.fill_between(x, lo, hi, alpha=0.2)
+    unit = "control steps" if result["param"] == "latency" else "level"
+    ax.set_xlabel(f"{result['param']} ({unit})")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    title = f"robustness to {result['param']}"
+    if fidelity:
+        title += f" (evaluated on {fidelity})"
+    ax.set_title(title)
+    ax.legend(fontsize="small")
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    tmp.replace(path)
