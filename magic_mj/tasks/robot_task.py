@@ -50,7 +50,7 @@ class RobotTaskState:
     dr: dict[str, jax.Array]
     """This episode's domain-randomization factors (`randomize.sample_scales`; empty when off)."""
     pending: jax.Array
-    """[latency, n_agents, 2] commands on their way to the motors (latency 0: empty)."""
+    """[max(latency, 1), n_agents, 2] commands on their way to the motors (unused at latency 0)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,7 +124,8 @@ class RobotTask(Env, abc.ABC):
             rule=rule,
             last_wheels=jnp.zeros((self.n_agents, 2)),
             dr=scales,
-            pending=jnp.zeros((int(dr.latency), self.n_agents, 2)),
+            # At least one slot: checkpoints cannot store zero-size arrays (unused without latency).
+            pending=jnp.zeros((max(int(dr.latency), 1), self.n_agents, 2)),
         )
         metrics = {k: jnp.zeros((), jnp.float32) for k in self.metric_names}
         alive = self.agent_alive(rule)
