@@ -87,15 +87,28 @@ class Train:
     train_override: tuple[str, ...] = ()
     """Other TrainConfig fields, key=value (e.g. entropy_coef=0.01 checkpoint_every=50)."""
     progress: bool = True
+    num_devices: int | None = None
+    """Shard the env batch over this many devices (default: all, over every host)."""
+    coordinator: str | None = None
+    """Multi-host: address host:port of process 0 (jax.distributed.initialize)."""
+    num_processes: int | None = None
+    process_id: int | None = None
+    distributed: bool = False
+    """Multi-host with JAX's cluster auto-detection (SLURM, Open MPI, ...) instead of the flags."""
 
 
 def cmd_train(a: Train) -> int:
+    if a.distributed or a.coordinator is not None:
+        from magic_mj.learn import distributed
+
+        distributed.initialize(a.coordinator, a.num_processes, a.process_id)
     from magic_mj import runs
     from magic_mj.learn import train as train_lib
 
     base = runs.load_recipe(a.config) if a.config else runs.Recipe()
     flat = {k: v for k, v in (("learner", a.learner), ("num_envs", a.num_envs), ("total_steps", a.total_steps),
-                              ("rollout_len", a.rollout_len), ("seed", a.seed), ("lr", a.lr)) if v is not None}  # fmt: skip
+                              ("rollout_len", a.rollout_len), ("seed", a.seed), ("lr", a.lr),
+                              ("num_devices", a.num_devices)) if v is not None}  # fmt: skip
     flat.update(_parse_overrides(a.train_override, "train"))
     train_dict = train_lib.config_to_dict(base.train) if base.train is not None else {}
     if base.train is not None and "learner" in flat and flat["learner"] != base.train.learner:

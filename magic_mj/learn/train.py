@@ -55,6 +55,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "config.checkpoint_every",
     "config.keep_checkpoints",
     "config.log_every",
+    "config.num_devices",
 )
 """Config fields a resumed run may change: they don't alter what one update computes.
 (A different updates_per_chunk changes compiled chunk boundaries, so bit-identity is then only
@@ -109,6 +110,9 @@ class TrainConfig:
     checkpoint_every: int = 100
     """Updates between checkpoints (one is also written at the end)."""
     keep_checkpoints: int = 3
+    num_devices: int = 0
+    """Devices to shard the env batch over (0: all devices, over every host after
+    jax.distributed.initialize); num_envs must divide evenly."""
 
     def __post_init__(self):
         def need(ok, what):
@@ -501,10 +505,24 @@ def run_training(
         else:
             state = jax.jit(fns.init)(jax.random.key(config.seed))
             start = 0
+        state = place_on_devices(config, state)
         ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
         return _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks)
     finally:
         ckpt.close()
+
+
+def place_on_devices(config: TrainConfig, state: TrainState) -> TrainState:
+    """Shard the env batch over `config.num_devices` devices (no-op on one device)."""
+    n = config.num_devices or jax.device_count()
+    if n <= 1:
+        return state
+    from magic_mj.learn import distributed
+
+    if n > jax.device_count():
+        raise ValueError(f"num_devices={n} but only {jax.device_count()} devices are visible")
+    mesh = distributed.make_mesh(jax.devices()[:n])
+    return distributed.shard_train_state(state, mesh, (config.num_envs, config.reset_pool_size or config.num_envs))
 
 
 def _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks):

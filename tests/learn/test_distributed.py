@@ -1,0 +1,57 @@
+"""Data-parallel training: the 4-device update equals the 1-device update on the same global batch.
+
+Runs in a subprocess, because the 4 virtual CPU devices must be requested (XLA_FLAGS) before JAX
+starts, and the test process's JAX has already started.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent(
+    """
+    import jax, numpy as np
+    from magic_mj.tasks.toy import make_env
+    from magic_mj.learn.train import TrainConfig, make_train, place_on_devices
+    from magic_mj.learn import distributed
+    sys_path = None
+    from tests.learn.toy_policy import ToyPolicy
+    assert jax.device_count() == 4, jax.devices()
+    env = make_env("toy-comm")
+    policy = ToyPolicy(obs_size=env.obs_size, action_spec=env.action_spec)
+    for learner in ("reinforce", "ppo"):
+        cfg = TrainConfig.for_learner(learner, num_envs=8, rollout_len=6, total_steps=96, num_devices=1)
+        fns = make_train(cfg, env, policy)
+        state = jax.jit(fns.init)(jax.random.key(0))
+        update = jax.jit(fns.update)
+        one, _ = update(state)
+        cfg4 = TrainConfig.for_learner(learner, num_envs=8, rollout_len=6, total_steps=96, num_devices=4)
+        four, _ = update(place_on_devices(cfg4, state))
+        leaf = jax.tree.leaves(four.rollout)[0]
+        assert len(leaf.sharding.device_set) == 4, leaf.sharding
+        a, b = jax.tree.leaves(one.params), jax.tree.leaves(four.params)
+        err = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(a, b))
+        moved = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(a, jax.tree.leaves(state.params)))
+        assert moved > 1e-6, "the update did not change the parameters"
+        assert err < 1e-5, (learner, err)
+        print(learner, "max |1-device - 4-device| =", err, "update size", moved)
+    try:
+        distributed.shard_train_state(state, distributed.make_mesh(jax.devices()[:3]), (8,))
+    except ValueError as e:
+        print("uneven:", e)
+    else:
+        raise AssertionError("an uneven split must be refused")
+    """
+)
+
+
+def test_four_devices_give_the_one_device_update():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.run(
+        [sys.executable, "-c", "from magic_mj.platform import pin_single_core_on_cpu_hosts as p; p()\n" + SCRIPT],
+        env=env, cwd=root, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    assert "reinforce max" in proc.stdout and "ppo max" in proc.stdout and "uneven:" in proc.stdout
