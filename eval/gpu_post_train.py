@@ -50,7 +50,7 @@ def main() -> None:
     if args.videos:
         from magic_mj import video
 
-        for name, task in (("soccer-magic", None), ("pursuit-magic", None)):
+        for name in ("soccer-magic", "pursuit-magic"):
             if (root / name / "checkpoints").is_dir():
                 p = video.render_to_file(str(root / f"{name}.mp4"), run=str(root / name), episodes=4, width=480,
                                          height=360, progress=False)

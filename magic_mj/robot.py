@@ -143,7 +143,7 @@ def clip_wheels(wheels, limit=MAX_WHEEL_SPEED):
 def threshold_unicycle(v, w):
     """The Robotarium's `_threshold` on unicycle commands: wheels, clip each, back to (v, w)."""
     left, right = uni_to_diff(v, w)
-    xp = np if isinstance(v, np.ndarray) or isinstance(v, float) else jnp
+    xp = np if isinstance(v, (np.ndarray, float)) else jnp
     left = xp.clip(left, -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)
     right = xp.clip(right, -MAX_WHEEL_SPEED, MAX_WHEEL_SPEED)
     return diff_to_uni(left, right)
