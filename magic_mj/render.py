@@ -751,6 +751,7 @@ def write_video(
             n = _write_gif(tmp, frames_iter, fps)
         if n == 0:
             raise ValueError(f"no frames to write to {str(p)!r}")
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a video is meant to be shared
         os.replace(tmp, p)
     except BaseException:
         if os.path.exists(tmp):

@@ -111,24 +111,15 @@ def random_commands(rng, n_steps, hold=30):
     return np.clip(np.repeat(blocks, hold, axis=0)[:n_steps], -FULL, FULL).astype(np.float32)
 
 
-def test_long_random_drive_stays_finite_inside_and_solid(rig):
-    rng = np.random.default_rng(1)
-    n_steps = 5000
-    cmds = random_commands(rng, n_steps)
-    ps = rig.state(SPREAD, (0.3, 0.3))
-    min_gap = np.inf
-    max_abs = np.zeros(2)
-    speeds = np.zeros(2)
-    for k in range(0, n_steps, rig.chunk):
-        ps, (poses, ball, speed) = rig.run_chunk(ps, jnp.asarray(cmds[k : k + rig.chunk]))
-        poses, ball, speed = np.asarray(poses), np.asarray(ball), np.asarray(speed)
-        assert np.all(np.isfinite(poses)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(ball))
-        assert np.all(np.isfinite(np.asarray(ps.qvel)))
-        d = np.linalg.norm(poses[:, :, None, :2] - poses[:, None, :, :2], axis=-1)
-        d[:, np.arange(5), np.arange(5)] = np.inf
-        min_gap = min(min_gap, d.min())
-        max_abs = np.maximum(max_abs, np.abs(poses[..., :2]).max(axis=(0, 1)))
-        speeds = np.maximum(speeds, speed.max(axis=0))
+def _check_drive(poses, ball, speed):
+    """poses [T, 5, 3], ball [T, 2], speed [T, 2] -> (min hull gap, max |x|,|y|, max speeds)."""
+    assert np.all(np.isfinite(poses)) and np.all(np.isfinite(speed)) and np.all(np.isfinite(ball))
+    d = np.linalg.norm(poses[:, :, None, :2] - poses[:, None, :, :2], axis=-1)
+    d[:, np.arange(5), np.arange(5)] = np.inf
+    return d.min(), np.abs(poses[..., :2]).max(axis=(0, 1)), speed.max(axis=0)
+
+
+def _assert_drive(min_gap, max_abs, speeds):
     x_max, y_max = robot.ARENA_BOUNDS[1], robot.ARENA_BOUNDS[3]
     # Every robot centre stays inside the walls (at the Robotarium boundary) with its hull.
     assert max_abs[0] <= x_max and max_abs[1] <= y_max, max_abs
@@ -138,6 +129,33 @@ def test_long_random_drive_stays_finite_inside_and_solid(rig):
     # which a robot can pinch against a wall or another robot, stays below 10x that speed.
     assert speeds[0] < 1.5 * robot.MAX_LINEAR_SPEED, speeds
     assert speeds[1] < 10 * robot.MAX_LINEAR_SPEED, speeds
+
+
+def test_long_random_drive_stays_finite_inside_and_solid(rig):
+    """5,000 control steps of random held wheel commands: in C MuJoCo for the full length, and in
+    MJX for 5,000 (planar) / 1,000 (wheeled, 12x the substeps) steps of the same commands."""
+    rng = np.random.default_rng(1)
+    n_steps = 5000
+    cmds = random_commands(rng, n_steps)
+    ps = rig.state(SPREAD, (0.3, 0.3))
+    # C MuJoCo, the whole 5,000 steps.
+    rig.cpu.set_state(jax.tree.map(np.asarray, ps))
+    trace = []
+    for k in range(n_steps):
+        rig.cpu.step(cmds[k])
+        s = jax.tree.map(jnp.asarray, rig.cpu.state())
+        if k % 5 == 0:
+            trace.append((np.asarray(rig.phys.robot_poses(s)), np.asarray(rig.phys.ball_position(s)), np.asarray(rig._speeds(s))))
+    _assert_drive(*_check_drive(*(np.array(x) for x in zip(*trace, strict=True))))
+    # MJX on the same commands.
+    mjx_steps = n_steps if rig.phys.planar else 1000
+    min_gap, max_abs, speeds = np.inf, np.zeros(2), np.zeros(2)
+    for k in range(0, mjx_steps, rig.chunk):
+        ps, (poses, ball, speed) = rig.run_chunk(ps, jnp.asarray(cmds[k : k + rig.chunk]))
+        g, a, sp = _check_drive(np.asarray(poses), np.asarray(ball), np.asarray(speed))
+        assert np.all(np.isfinite(np.asarray(ps.qvel)))
+        min_gap, max_abs, speeds = min(min_gap, g), np.maximum(max_abs, a), np.maximum(speeds, sp)
+    _assert_drive(min_gap, max_abs, speeds)
 
 
 def test_mjx_matches_c_mujoco(rig):

@@ -78,6 +78,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be read by others
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -159,6 +160,12 @@ class Checkpointer:
                 raise CorruptCheckpointError(f"no checkpoint directory at {str(self.directory)!r}")
         else:
             ensure_writable_dir(self.directory)
+            # What a kill during a save leaves behind; removed here, synchronously (orbax's own
+            # cleanup_tmp_directories runs in a background thread and may not have finished).
+            import shutil
+
+            for stale in self.directory.glob("*.orbax-checkpoint-tmp-*"):
+                shutil.rmtree(stale, ignore_errors=True)
         # Reading opens the manager without orbax's read_only mode (which only logs warnings);
         # this class never saves or deletes when read_only is set.
         self.read_only = read_only
