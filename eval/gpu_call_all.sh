@@ -13,12 +13,14 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 stamp bench
 python3 eval/gpu_bench.py --out "$OUT/bench.jsonl" --budget ${BENCH_BUDGET:-100} --steps 30 --cpu-steps 500 2>&1 | grep -v "import warp\|mujoco_warp" | tail -25
 stamp policies
-python3 eval/bench_policies.py --methods magic gacomm tarmac commnet --repeats 5 --json "$OUT/policies.json" 2>&1 | tail -12
+python3 eval/bench_policies.py --methods ${POLICY_METHODS:-magic gacomm tarmac commnet} --repeats 5 --json "$OUT/policies.json" 2>&1 | tail -12
 stamp render
 MUJOCO_GL=egl python3 eval/bench_render.py --frames 60 --no-bare --json 2>&1 | tail -3 | tee "$OUT/render.json"
 stamp train
 B=${TRAIN_BUDGET:-210}
-launch() { name=$1; shift; python3 -m magic_mj.cli train --out "$R/$name" --time-budget "$B" --no-progress "$@" > "$R/$name.log" 2>&1 & }
+ONLY=${ONLY:-}   # a space-separated subset of the run names below (default: all)
+want() { [ -z "$ONLY" ] || [[ " $ONLY " == *" $1 "* ]]; }
+launch() { name=$1; shift; want "$name" || return 0; python3 -m magic_mj.cli train --out "$R/$name" --time-budget "$B" --no-progress "$@" > "$R/$name.log" 2>&1 & }
 launch soccer-magic --config train/soccer-3v2-magic-ppo.toml
 launch soccer-magic-dr --config train/soccer-3v2-magic-ppo-dr.toml
 launch pursuit-magic --config train/pursuit-5-magic-ppo.toml
@@ -31,13 +33,14 @@ wait
 for f in "$R"/*.log; do echo "== $f: $(tail -1 "$f" | cut -c1-300)"; done
 stamp post
 E=${EVAL_EPISODES:-1000}
-ev() { name=$1; shift; python3 -m magic_mj.cli eval --episodes "$E" --batch "$E" --json "$@" > "$R/eval-$name.json" 2> "$R/eval-$name.err" & }
+ev() { name=$1; shift; [ -d "$R/${name}" ] || [[ "$name" == *-random || "$name" == *-scripted ]] || return 0; [ -z "$ONLY" ] || [[ "$name" != *-random && "$name" != *-scripted ]] || [ -n "$BASELINES" ] || return 0; python3 -m magic_mj.cli eval --episodes "$E" --batch "$E" --json "$@" > "$R/eval-$name.json" 2> "$R/eval-$name.err" & }
 ev soccer-magic --run "$R/soccer-magic" --out "$R/soccer-magic/eval.json"
 ev soccer-magic-dr --run "$R/soccer-magic-dr" --out "$R/soccer-magic-dr/eval.json"
 ev pursuit-magic --run "$R/pursuit-magic" --mode stochastic --out "$R/pursuit-magic/eval.json"
 ev pursuit-nocomm --run "$R/pursuit-nocomm" --mode stochastic --out "$R/pursuit-nocomm/eval.json"
 for t in soccer-3v2 pursuit-5 pursuit-10; do for p in random scripted; do ev "$t-$p" --policy $p --task $t; done; done
 for n in soccer-magic pursuit-magic; do
+  [ -d "$R/$n/checkpoints" ] || continue
   MUJOCO_GL=egl python3 -m magic_mj.cli render --run "$R/$n" --episodes 4 --width 480 --height 360 --out "$OUT/$n.mp4" > "$R/render-$n.log" 2>&1 &
 done
 for n in $(ls "$R"); do [ -d "$R/$n/checkpoints" ] && python3 -c "from magic_mj import runs; runs.export_policy('$R/$n', '$R/export-$n')" 2>> "$R/export.err" & done
