@@ -88,9 +88,11 @@ def run(
     """Benchmark `steps` steps of `batch` environments; see the module docstring."""
     if batch < 1 or steps < 1:
         raise ValueError(f"batch and steps must be >= 1, got batch={batch}, steps={steps}")
-    env = make(scene, fidelity=fidelity)
+    env = make(scene)
     if not isinstance(env, RobotTask):
         raise ValueError(f"bench measures robot scenes; {scene!r} has no physics")
+    if env.config.fidelity != fidelity:
+        env = make(scene, fidelity=fidelity)
     keys = jax.random.split(jax.random.key(seed), batch)
     states = jax.jit(jax.vmap(env.reset))(keys)
     n_rob = env.n_robots
