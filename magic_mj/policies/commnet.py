@@ -122,10 +122,7 @@ class CommNetNet(nn.Module):
 class CommNetPolicy(ModulePolicy):
     name: str = "commnet"
 
-    def __post_init__(self):
-        if not isinstance(self.config, CommNetConfig):
-            raise ValueError(f"CommNetPolicy needs a CommNetConfig, got {type(self.config).__name__}")
-        super().__post_init__()
+    config_type = CommNetConfig
 
     @property
     def n_rounds(self) -> int:

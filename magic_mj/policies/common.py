@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import flax.linen as nn
 import jax
@@ -109,8 +109,13 @@ class ModulePolicy:
     name: str
 
     gated = False  # class attribute: the carry holds the IC3Net gate
+    config_type: ClassVar[type] = object  # class attribute: the config dataclass this policy takes
 
     def __post_init__(self):
+        if not isinstance(self.config, self.config_type):
+            raise ValueError(
+                f"{type(self).__name__} needs a {self.config_type.__name__}, got {type(self.config).__name__}"
+            )
         check_positive(obs_size=self.obs_size)
         if not isinstance(self.action_spec, ActionSpec):
             raise ValueError(

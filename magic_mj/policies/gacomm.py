@@ -167,10 +167,7 @@ class GACommNet(nn.Module):
 class GACommPolicy(ModulePolicy):
     name: str = "gacomm"
 
-    def __post_init__(self):
-        if not isinstance(self.config, GACommConfig):
-            raise ValueError(f"GACommPolicy needs a GACommConfig, got {type(self.config).__name__}")
-        super().__post_init__()
+    config_type = GACommConfig
 
     @property
     def n_rounds(self) -> int:

@@ -31,10 +31,7 @@ class IC3NetPolicy(ModulePolicy):
     name: str = "ic3net"
     gated = True
 
-    def __post_init__(self):
-        if not isinstance(self.config, IC3NetConfig):
-            raise ValueError(f"IC3NetPolicy needs an IC3NetConfig, got {type(self.config).__name__}")
-        super().__post_init__()
+    config_type = IC3NetConfig
 
     @property
     def n_rounds(self) -> int:

@@ -407,10 +407,7 @@ class MagicPolicy(ModulePolicy):
 
     name: str = "magic"
 
-    def __post_init__(self):
-        if not isinstance(self.config, MagicConfig):
-            raise ValueError(f"MagicPolicy needs a MagicConfig, got {type(self.config).__name__}")
-        super().__post_init__()
+    config_type = MagicConfig
 
     @property
     def n_rounds(self) -> int:

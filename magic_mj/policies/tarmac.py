@@ -130,10 +130,7 @@ class TarMACNet(nn.Module):
 class TarMACPolicy(ModulePolicy):
     name: str = "tarmac"
 
-    def __post_init__(self):
-        if not isinstance(self.config, TarMACConfig):
-            raise ValueError(f"TarMACPolicy needs a TarMACConfig, got {type(self.config).__name__}")
-        super().__post_init__()
+    config_type = TarMACConfig
 
     @property
     def gated(self) -> bool:  # type: ignore[override]

@@ -18,6 +18,7 @@ metrics (success, steps taken, return, feasibility counts, ...). Their keys are 
 from __future__ import annotations
 
 import abc
+import dataclasses
 from typing import Any
 
 import jax
@@ -132,3 +133,16 @@ class Env(abc.ABC):
 
 def _is_traced(x) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
+
+
+def level_config(name: str, prefix: str, levels: dict, config_cls: type, overrides: dict):
+    """The config of the level `name` (`prefix` + a key of `levels`, each a config factory) with
+    `overrides` applied; a ValueError names an unknown level or unknown config fields."""
+    level = name[len(prefix) :] if name.startswith(prefix) else None
+    if level not in levels:
+        raise ValueError(f"unknown env {name!r}; choose one of {[prefix + lv for lv in levels]}")
+    fields = {f.name for f in dataclasses.fields(config_cls)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"{name}: unknown config fields {unknown}; valid: {sorted(fields)}")
+    return dataclasses.replace(levels[level](), **overrides)

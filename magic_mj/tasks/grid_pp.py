@@ -54,7 +54,7 @@ import numpy as np
 from flax import struct
 
 from magic_mj import spaces
-from magic_mj.tasks.base import Env, EnvState
+from magic_mj.tasks.base import Env, EnvState, level_config
 
 TIMESTEP_PENALTY = -0.05
 """`pp.TIMESTEP_PENALTY`."""
@@ -289,12 +289,4 @@ class GridPredatorPrey(Env):
 
 def make_env(name: str, **overrides) -> GridPredatorPrey:
     """`grid-pp-easy`, `grid-pp-medium` or `grid-pp-hard`, with `PredatorPreyConfig` fields overridden."""
-    prefix = "grid-pp-"
-    level = name[len(prefix) :] if name.startswith(prefix) else None
-    if level not in LEVELS:
-        raise ValueError(f"unknown env {name!r}; choose one of {[prefix + lv for lv in LEVELS]}")
-    fields = {f.name for f in dataclasses.fields(PredatorPreyConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"{name}: unknown config fields {unknown}; valid: {sorted(fields)}")
-    return GridPredatorPrey(dataclasses.replace(LEVELS[level](), **overrides), name=name)
+    return GridPredatorPrey(level_config(name, "grid-pp-", LEVELS, PredatorPreyConfig, overrides), name=name)

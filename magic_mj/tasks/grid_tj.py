@@ -66,7 +66,7 @@ import numpy as np
 from flax import struct
 
 from magic_mj import spaces
-from magic_mj.tasks.base import Env, EnvState
+from magic_mj.tasks.base import Env, EnvState, level_config
 
 TIMESTEP_PENALTY = -0.01
 """`tj.TIMESTEP_PENALTY`, times the car's wait τ."""
@@ -470,12 +470,4 @@ class GridTrafficJunction(Env):
 
 def make_env(name: str, **overrides) -> GridTrafficJunction:
     """`grid-tj-easy`, `grid-tj-medium` or `grid-tj-hard`, with `TrafficJunctionConfig` fields overridden."""
-    prefix = "grid-tj-"
-    level = name[len(prefix) :] if name.startswith(prefix) else None
-    if level not in LEVELS:
-        raise ValueError(f"unknown env {name!r}; choose one of {[prefix + lv for lv in LEVELS]}")
-    fields = {f.name for f in dataclasses.fields(TrafficJunctionConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"{name}: unknown config fields {unknown}; valid: {sorted(fields)}")
-    return GridTrafficJunction(dataclasses.replace(LEVELS[level](), **overrides), name=name)
+    return GridTrafficJunction(level_config(name, "grid-tj-", LEVELS, TrafficJunctionConfig, overrides), name=name)
