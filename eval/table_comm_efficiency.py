@@ -53,10 +53,23 @@ def evaluate(run_dir: pathlib.Path, episodes: int, seed: int) -> dict:
     blocked, _ = steps_and_density(lambda key, state: jnp.zeros((n, n), jnp.float32))
     improvement = blocked - steps
     return {
-        "run": str(run_dir), "method": loaded.recipe.method, "density": density, "steps": steps,
+        "run": str(run_dir), "method": loaded.recipe.method, "env_steps": trained_steps(run_dir),
+        "density": density, "steps": steps,
         "steps_blocked": blocked, "improvement": improvement,
         "efficiency": improvement / density if density > 0 else float("nan"),
     }  # fmt: skip
+
+
+def trained_steps(run_dir: pathlib.Path) -> int | None:
+    """Env steps the run was trained for (its last metrics.csv row), None if it has no log."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    if not path.is_file():
+        return None
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return int(float(rows[-1]["env_steps"])) if rows else None
 
 
 def mean_se(xs: list[float]) -> tuple[float, float]:
@@ -71,16 +84,21 @@ def summarize(rows: list[dict]) -> dict[str, dict]:
     for r in rows:
         by[r["method"]].append(r)
     order = [m for m in THESIS if m in by] + sorted(set(by) - set(THESIS))
-    return {m: {"seeds": len(by[m]), **{c: mean_se([r[c] for r in by[m]]) for c in COLUMNS}} for m in order}
+    return {
+        m: {"seeds": len(by[m]), "env_steps": sorted({r["env_steps"] for r in by[m]}, key=str),
+            **{c: mean_se([r[c] for r in by[m]]) for c in COLUMNS}}
+        for m in order
+    }  # fmt: skip
 
 
 def markdown(summary: dict[str, dict]) -> str:
-    head = "| method | seeds | graph density | steps w/ comm | steps w/o comm | improvement | improvement / density | thesis (density / steps / impr. / impr./dens.) |"
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    head = "| method | seeds | env steps | graph density | steps w/ comm | steps w/o comm | improvement | improvement / density | thesis (density / steps / impr. / impr./dens.) |"
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for m, s in summary.items():
         cells = " | ".join(f"{s[c][0]:.3f} +- {s[c][1]:.3f}" for c in COLUMNS)
         thesis = " / ".join(f"{x:.3f}" for x in THESIS[m]) if m in THESIS else ""
-        lines.append(f"| {m} | {s['seeds']} | {cells} | {thesis} |")
+        steps = ", ".join(f"{x / 1e6:g}M" if x else "?" for x in s["env_steps"])
+        lines.append(f"| {m} | {s['seeds']} | {steps} | {cells} | {thesis} |")
     return "\n".join(lines) + "\n"
 
 
