@@ -29,12 +29,24 @@ for s in 0 1 2; do launch pp-magic-s$s --config train/grid-pp-medium-magic.toml 
 launch pp-tarmac-s0 --config train/grid-pp-medium-tarmac.toml
 launch pp-gacomm-s0 --config train/grid-pp-medium-gacomm.toml
 launch pph-magic-s0 --config train/grid-pp-hard-magic.toml
+launch soccer-nocomm --config train/soccer-3v2-nocomm-ppo.toml
+# Opt-in runs (name them in ONLY; too many for one call beside the defaults): the remaining
+# Table 3.1 seeds and methods, and Table 3.2 (traffic junction), e.g.
+#   ONLY="tj-easy-magic-s0 tj-easy-magic-s1 tj-easy-magic-s2" bash eval/gpu_call_all.sh
+optin() { case "$1" in pp-tarmac-s0|pp-gacomm-s0) return 0;; esac; [ -n "$ONLY" ] && want "$1" && launch "$@"; return 0; }
+for s in 0 1 2; do
+  for m in commnet ic3net tarmac gacomm; do optin pp-$m-s$s --config train/grid-pp-medium-$m.toml --seed $s; done
+  for lv in easy medium hard; do for m in magic commnet ic3net tarmac gacomm; do
+    optin tj-$lv-$m-s$s --config train/grid-tj-$lv-$m.toml --seed $s
+  done; done
+done
 wait
 for f in "$R"/*.log; do echo "== $f: $(tail -1 "$f" | cut -c1-300)"; done
 stamp post
 E=${EVAL_EPISODES:-1000}
 ev() { name=$1; shift; [ -d "$R/${name}" ] || [[ "$name" == *-random || "$name" == *-scripted ]] || return 0; [ -z "$ONLY" ] || [[ "$name" != *-random && "$name" != *-scripted ]] || [ -n "$BASELINES" ] || return 0; python3 -m magic_mj.cli eval --episodes "$E" --batch "$E" --json "$@" > "$R/eval-$name.json" 2> "$R/eval-$name.err" & }
 ev soccer-magic --run "$R/soccer-magic" --out "$R/soccer-magic/eval.json"
+ev soccer-nocomm --run "$R/soccer-nocomm" --out "$R/soccer-nocomm/eval.json"
 ev soccer-magic-dr --run "$R/soccer-magic-dr" --out "$R/soccer-magic-dr/eval.json"
 ev pursuit-magic --run "$R/pursuit-magic" --mode stochastic --out "$R/pursuit-magic/eval.json"
 ev pursuit-nocomm --run "$R/pursuit-nocomm" --mode stochastic --out "$R/pursuit-nocomm/eval.json"
