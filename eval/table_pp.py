@@ -4,7 +4,7 @@
 
 Each run directory holds a recipe.json (task, method) and metrics.csv (training-batch statistics,
 as the thesis reports them). "At convergence" follows the thesis: the best value of the per-run
-learning curve smoothed over 10 logged updates (one reference epoch = 10 updates), then mean +-
+learning curve smoothed over 10 logged rows (with log_every = 10: 10 reference epochs), then mean +-
 standard error over the seeds of a method. Writes <out>.md, <out>.json and <out>.png, with the
 thesis's numbers beside ours.
 """
