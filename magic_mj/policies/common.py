@@ -180,39 +180,26 @@ class ModulePolicy:
         deterministic: bool = False,
     ) -> tuple[PolicyOutput, Any]:
         """See `magic_mj.policies.base.Policy.apply`. Shapes are for ONE environment."""
-        obs, alive, carry, comm_action, link_mask = self._validate(obs, alive, carry, comm_action, link_mask)
-        return self._module().apply(
-            {"params": params},
-            obs,
-            alive,
-            carry,
-            key,
-            comm_action,
-            link_mask,
-            message_noise,
-            bool(deterministic),
-        )
+        return self._apply_module(
+            params, obs, alive, carry, key,
+            comm_action=comm_action, link_mask=link_mask, message_noise=message_noise, deterministic=deterministic,
+        )  # fmt: skip
 
     def apply_with_intermediates(self, params, obs, alive, carry, key, **kw):
-        """`apply` that also returns the sown intermediates (attention weights, ...) for inspection."""
-        obs, alive, carry, comm_action, link_mask = self._validate(
-            obs, alive, carry, kw.pop("comm_action", None), kw.pop("link_mask", None)
-        )
-        (out, new_carry), state = self._module().apply(
-            {"params": params},
-            obs,
-            alive,
-            carry,
-            key,
-            comm_action,
-            link_mask,
-            kw.pop("message_noise", 0.0),
-            bool(kw.pop("deterministic", False)),
-            mutable=["intermediates"],
-        )
-        if kw:
-            raise TypeError(f"unexpected arguments {sorted(kw)}")
+        """`apply` (same keywords) that also returns the sown intermediates (attention weights, ...)."""
+        (out, new_carry), state = self._apply_module(params, obs, alive, carry, key, mutable=["intermediates"], **kw)
         return out, new_carry, state.get("intermediates", {})
+
+    def _apply_module(
+        self, params, obs, alive, carry, key, *, comm_action=None, link_mask=None, message_noise=0.0,
+        deterministic=False, mutable=False,
+    ):  # fmt: skip
+        """Validate the inputs and run the module (`mutable` goes to Flax's `apply`)."""
+        obs, alive, carry, comm_action, link_mask = self._validate(obs, alive, carry, comm_action, link_mask)
+        return self._module().apply(
+            {"params": params}, obs, alive, carry, key, comm_action, link_mask, message_noise, bool(deterministic),
+            mutable=mutable,
+        )  # fmt: skip
 
     def _validate(self, obs, alive, carry, comm_action, link_mask):
         name = self.name
