@@ -11,6 +11,7 @@ wheeled model (the transfer check).
 
 from __future__ import annotations
 
+import io
 import json
 import pathlib
 from typing import Any
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from magic_mj import actors, evaluate, randomize, runs
+from magic_mj.learn.checkpoint import atomic_write_bytes, atomic_write_text
 
 
 def _mean_ci(values: np.ndarray) -> dict[str, float]:
@@ -69,8 +71,6 @@ def sweep(
     if out is not None:
         path = pathlib.Path(out)
         _plot(result, path, fidelity)
-        from magic_mj.learn.checkpoint import atomic_write_text
-
         atomic_write_text(path.with_suffix(".json"), json.dumps(result, indent=2))
         result["files"] = {"plot": str(path), "json": str(path.with_suffix(".json"))}
     return result
@@ -115,6 +115,6 @@ def _plot(result: dict[str, Any], path: pathlib.Path, fidelity: str | None) -> N
         title += f" (evaluated on {fidelity})"
     ax.set_title(title)
     ax.legend(fontsize="small")
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    tmp.replace(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    atomic_write_bytes(path, buf.getvalue())

@@ -201,10 +201,7 @@ def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: i
     run = load_run(run_dir, step)
     dest = ckpt_lib.ensure_writable_dir(dest)
     write_recipe(dest, run.recipe)
-    data = serialization.to_bytes(run.params)
-    tmp = dest / ".params.msgpack.tmp"
-    tmp.write_bytes(data)
-    tmp.replace(dest / "params.msgpack")
+    ckpt_lib.atomic_write_bytes(dest / "params.msgpack", serialization.to_bytes(run.params))
     summary = pathlib.Path(run_dir) / "summary.json"
     if summary.is_file():
         ckpt_lib.atomic_write_text(dest / "summary.json", summary.read_text())

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import os
 import pathlib
@@ -433,9 +434,9 @@ class RunLogger:
             if len(ax.lines) > 1:
                 ax.legend(fontsize="small")
         path = self.out_dir / "learning_curves.png"
-        tmp = path.with_name(".learning_curves.tmp.png")
-        fig.savefig(tmp, dpi=80)
-        os.replace(tmp, path)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80)
+        ckpt_lib.atomic_write_bytes(path, buf.getvalue())
         return path
 
     def close(self) -> None:
