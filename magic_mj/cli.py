@@ -211,10 +211,7 @@ class Render:
 
 
 def cmd_render(a: Render) -> int:
-    from magic_mj import render as render_lib
-
-    render_lib.ensure_headless_gl()
-    from magic_mj import video
+    from magic_mj import video  # main() selected the headless GL backend before any mujoco import
 
     path = video.render_to_file(
         out=a.out, run=a.run, policy=a.policy, task=a.task, episodes=a.episodes, camera=a.camera,
@@ -235,10 +232,7 @@ class Demo:
 
 
 def cmd_demo(a: Demo) -> int:
-    from magic_mj import render as render_lib
-
-    render_lib.ensure_headless_gl()
-    from magic_mj import runs, video
+    from magic_mj import runs, video  # main() selected the headless GL backend
 
     path = video.render_to_file(out=a.out, run=str(runs.pretrained_dir()), policy="run", episodes=a.episodes,
                                 camera=a.camera, seed=a.seed)  # fmt: skip

@@ -251,9 +251,8 @@ def evaluate_run(
     import json
     import pathlib
 
-    from magic_mj import actors, runs
+    from magic_mj import runs
     from magic_mj.learn import checkpoint as ckpt_lib
-    from magic_mj.tasks.registry import make
 
     if episodes < 1 or seeds < 1:
         raise ValueError("episodes and seeds must be >= 1")
@@ -261,25 +260,12 @@ def evaluate_run(
         raise ValueError(f"unknown mode {mode!r}; choose both, deterministic or stochastic")
     if out is not None:
         ckpt_lib.ensure_writable_dir(pathlib.Path(out).parent if pathlib.Path(out).suffix else out)
-    overrides = task_overrides or {}
-    result: dict[str, Any] = {}
+    env, algo, make_actor = runs.policy_source(policy, run, task, **(task_overrides or {}))
     if policy == "run":
-        if run is None:
-            raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
-        loaded = runs.load_run(run, task=task, **overrides)
-        env = loaded.env
-        algo = loaded.recipe.method
         modes = ("deterministic", "stochastic") if mode == "both" else (mode,)
-        for m in modes:
-            actor = actors.policy_actor(loaded.policy, loaded.params, env, deterministic=(m == "deterministic"))
-            result[m] = _evaluate_actor(env, actor, episodes, seeds, batch)
-    elif policy in ("scripted", "random"):
-        env = make(task or "soccer-3v2", **overrides)
-        algo = policy
-        actor = actors.scripted_actor(env) if policy == "scripted" else actors.random_actor(env)
-        result[policy] = _evaluate_actor(env, actor, episodes, seeds, batch)
     else:
-        raise ValueError(f"unknown policy {policy!r}; choose run, scripted or random")
+        modes = (policy,)  # a baseline has one behaviour, reported under its name
+    result: dict[str, Any] = {m: _evaluate_actor(env, make_actor(m == "deterministic"), episodes, seeds, batch) for m in modes}
     per_seed = {m: r.pop("_per_seed") for m, r in result.items()}
     summary = {"task": env.name, "algo": algo, "run": run, "results": result}
     if out is not None:

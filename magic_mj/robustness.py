@@ -38,30 +38,24 @@ def sweep(
     seed: int = 0,
 ) -> dict[str, Any]:
     field = randomize.resolve(param)
-    for level in levels:  # validate every level before any work
-        randomize.with_level(randomize.DomainRandomization(), field, level)
+    # One perturbation per level, each validated before any work.
+    perturbations = [randomize.with_level(randomize.DomainRandomization(), field, level) for level in levels]
     if out is not None:
         _check_png(out)
     result: dict[str, Any] = {"param": field, "levels": list(levels), "episodes": episodes, "runs": {}}
     for run in run_dirs:
-        base = runs.load_run(run)
+        base = runs.load_run(run)  # its policy and parameters serve every level
         curve = []
-        for level in levels:
-            over = dict(base.recipe.task_overrides)
-            if fidelity is not None:
-                over["fidelity"] = fidelity
-            dr_over = {}
+        for level, dr in zip(levels, perturbations, strict=True):
+            over = {} if fidelity is None else {"fidelity": fidelity}
             link_fn, msg_noise = None, 0.0
-            if field in ("message_dropout", "message_noise"):
-                dr = randomize.with_level(randomize.DomainRandomization(), field, level)
+            if field in ("message_dropout", "message_noise"):  # policy-side: the env stays nominal
                 link_fn, msg_noise = randomize.link_mask_fn(dr), dr.message_noise
             else:
-                dr_over[field] = int(round(level)) if field == "latency" else float(level)
-            loaded = runs.load_run(run, task=base.recipe.task, **{**over, **dr_over})
-            actor = actors.policy_actor(
-                loaded.policy, loaded.params, loaded.env, link_mask_fn=link_fn, message_noise=msg_noise
-            )
-            res = evaluate.run_episodes(loaded.env, actor, episodes, batch=batch, seed=seed)
+                over[field] = getattr(dr, field)
+            env = runs.build_env(runs.with_task(base.recipe, **over))
+            actor = actors.policy_actor(base.policy, base.params, env, link_mask_fn=link_fn, message_noise=msg_noise)
+            res = evaluate.run_episodes(env, actor, episodes, batch=batch, seed=seed)
             entry = {"level": level, "success": _mean_ci(res.metrics["success"])}
             if "control_steps" in res.metrics:
                 entry["feasibility"] = evaluate.feasibility_rates(res.metrics)

@@ -134,6 +134,14 @@ def build_policy(recipe: Recipe, env):
     )
 
 
+def with_task(recipe: Recipe, task: str | None = None, **task_overrides) -> Recipe:
+    """`recipe` on another task (None: its own) with `task_overrides` merged over its own."""
+    if task is None and not task_overrides:
+        return recipe
+    merged = {**dict(recipe.task_overrides), **task_overrides}
+    return dataclasses.replace(recipe, task=task or recipe.task, task_overrides=tuple(sorted(merged.items())))
+
+
 @dataclasses.dataclass
 class LoadedRun:
     recipe: Recipe
@@ -152,10 +160,7 @@ def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | N
     recipe_path = run_dir / "recipe.json"
     if not recipe_path.is_file():
         raise FileNotFoundError(f"{str(run_dir)!r} is not a magic_mj run: it has no recipe.json")
-    recipe = load_recipe(recipe_path)
-    if task is not None or task_overrides:
-        merged = {**dict(recipe.task_overrides), **task_overrides}
-        recipe = dataclasses.replace(recipe, task=task or recipe.task, task_overrides=tuple(sorted(merged.items())))
+    recipe = with_task(load_recipe(recipe_path), task, **task_overrides)
     env = build_env(recipe)
     policy = build_policy(recipe, env)
     import jax
@@ -167,6 +172,29 @@ def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | N
         params = ckpt_lib.load_params(run_dir, step, like=like)
     _check_shapes(params, like, run_dir)
     return LoadedRun(recipe=recipe, env=env, policy=policy, params=params, path=run_dir)
+
+
+def policy_source(policy: str = "run", run: str | None = None, task: str | None = None, **task_overrides):
+    """What `magic-mj eval` and `render` act with: (env, algo name, make_actor(deterministic)) for
+    a run directory (policy "run") or the scripted / random baseline of `task`."""
+    from magic_mj import actors
+
+    if policy == "run":
+        if run is None:
+            raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
+        loaded = load_run(run, task=task, **task_overrides)
+
+        def make_actor(deterministic: bool):
+            return actors.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic)
+
+        return loaded.env, loaded.recipe.method, make_actor
+    if policy not in ("scripted", "random"):
+        raise ValueError(f"unknown policy {policy!r}; choose run, scripted or random")
+    from magic_mj.tasks.registry import make
+
+    env = make(task or "soccer-3v2", **task_overrides)
+    actor = actors.scripted_actor(env) if policy == "scripted" else actors.random_actor(env)
+    return env, policy, lambda deterministic: actor
 
 
 def _check_shapes(params, like, where) -> None:

@@ -398,7 +398,7 @@ def build(cfg: SceneConfig) -> Scene:
         drive_actuator=np.array([[aid(p + "drive_l"), aid(p + "drive_r")] for p in names], np.int32),
         grip_actuator=np.array([[aid(p + "grip_l"), aid(p + "grip_r")] for p in names], np.int32),
         tyre_geom=np.array([[gid(p + "tyre_l"), gid(p + "tyre_r")] for p in names], np.int32),
-        hull_geom=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, p + "hull") for p in names], np.int32),
+        hull_geom=np.array([gid(p + "hull") for p in names], np.int32),
         robot_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "chassis") for p in names], np.int32),
         ball_qpos_adr=ball_q,
         ball_qvel_adr=ball_v,

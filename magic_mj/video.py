@@ -9,22 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from magic_mj import actors, evaluate, render
+from magic_mj import evaluate, render
 
 
 def _actor_for(policy: str, run: str | None, task: str | None, deterministic: bool):
     from magic_mj import runs
-    from magic_mj.tasks.registry import make
 
-    if policy == "run":
-        if run is None:
-            raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
-        loaded = runs.load_run(run, task=task)
-        return loaded.env, actors.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic)
-    if policy not in ("scripted", "random"):
-        raise ValueError(f"unknown policy {policy!r}; choose run, scripted or random")
-    env = make(task or "soccer-3v2")
-    return env, actors.scripted_actor(env) if policy == "scripted" else actors.random_actor(env)
+    env, _, make_actor = runs.policy_source(policy, run, task)
+    return env, make_actor(deterministic)
 
 
 def record_episodes(env, actor, episodes: int, seed: int = 0) -> list[render.Recording]:
