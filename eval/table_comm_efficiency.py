@@ -23,7 +23,12 @@ import argparse
 import json
 import math
 import pathlib
+import sys
 from collections import defaultdict
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from table_pp import find_runs, load, mean_se  # noqa: E402
 
 THESIS = {  # Table 3.4: density, avg steps w/ comms, improvement, improvement / density
     "magic": (0.644, 8.504, 7.562, 11.743),
@@ -62,21 +67,10 @@ def evaluate(run_dir: pathlib.Path, episodes: int, seed: int) -> dict:
 
 def trained_steps(run_dir: pathlib.Path) -> int | None:
     """Env steps the run was trained for (its last metrics.csv row), None if it has no log."""
-    import csv
-
-    path = run_dir / "metrics.csv"
-    if not path.is_file():
+    if not (run_dir / "metrics.csv").is_file():
         return None
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return int(float(rows[-1]["env_steps"])) if rows else None
-
-
-def mean_se(xs: list[float]) -> tuple[float, float]:
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, float("nan")
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
+    rows = load(run_dir)[2]
+    return int(rows[-1]["env_steps"]) if rows else None
 
 
 def summarize(rows: list[dict]) -> dict[str, dict]:
@@ -131,9 +125,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed, default 0")
     ap.add_argument("--out", default=None, help="write <out>.md, <out>.json and <out>.png")
     args = ap.parse_args()
-    dirs = []
-    for p in map(pathlib.Path, args.runs):
-        dirs += [p] if (p / "recipe.json").is_file() else sorted(q.parent for q in p.glob("*/recipe.json"))
+    dirs = find_runs(args.runs, needs=("recipe.json",))
     if not dirs:
         raise SystemExit(f"table_comm_efficiency: no run directories (with recipe.json) under {args.runs}")
     rows = []

@@ -33,6 +33,26 @@ def load(run: pathlib.Path):
     return recipe["task"], recipe["method"], rows
 
 
+def find_runs(paths, needs=("recipe.json", "metrics.csv")) -> list[pathlib.Path]:
+    """Each path that is a run directory (holds every file in `needs`), else its children that are."""
+    def is_run(d: pathlib.Path) -> bool:
+        return all((d / name).is_file() for name in needs)
+
+    dirs: list[pathlib.Path] = []
+    for p in map(pathlib.Path, paths):
+        dirs += [p] if is_run(p) else sorted(q for q in p.iterdir() if is_run(q))
+    return dirs
+
+
+def mean_se(xs) -> tuple[float, float]:
+    """Mean and standard error of the mean over seeds (nan where undefined)."""
+    n = len(xs)
+    if not n:
+        return math.nan, math.nan
+    m = sum(xs) / n
+    return m, (math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1)) / math.sqrt(n)) if n > 1 else math.nan
+
+
 def smooth(values, window=10):
     out = []
     for i in range(len(values)):
@@ -46,11 +66,8 @@ def main() -> None:
     ap.add_argument("--runs", nargs="+", required=True, help="run directories or folders of them")
     ap.add_argument("--out", default="docs/results/table_3_1")
     args = ap.parse_args()
-    dirs = []
-    for p in map(pathlib.Path, args.runs):
-        dirs += [p] if (p / "recipe.json").is_file() else sorted(q for q in p.iterdir() if (q / "metrics.csv").is_file())
     curves = defaultdict(list)
-    for d in dirs:
+    for d in find_runs(args.runs):
         task, method, rows = load(d)
         if not task.startswith("grid-pp"):
             continue
@@ -62,8 +79,7 @@ def main() -> None:
     for (task, method), runs in sorted(curves.items()):
         best = [min(v for v in r["steps_taken"] if math.isfinite(v)) for r in runs if any(math.isfinite(v) for v in r["steps_taken"])]
         n = len(best)
-        mean = sum(best) / n if n else math.nan
-        se = (math.sqrt(sum((b - mean) ** 2 for b in best) / (n - 1)) / math.sqrt(n)) if n > 1 else math.nan
+        mean, se = mean_se(best)
         steps = max(r["env_steps"][-1] for r in runs if r["env_steps"])
         th = THESIS.get(task, {}).get(method)
         table[f"{task}/{method}"] = {"seeds": n, "best_steps_taken": best, "mean": mean, "se": se, "env_steps": steps,

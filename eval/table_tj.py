@@ -19,7 +19,7 @@ from collections import defaultdict
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-from table_pp import load, smooth  # noqa: E402
+from table_pp import find_runs, load, mean_se, smooth  # noqa: E402
 
 THESIS = {  # Table 3.2, success % (mean +- SE)
     "grid-tj-easy": {"magic": (99.9, 0.1), "commnet": (99.3, 0.6), "ic3net": (97.8, 1.0), "tarmac": (84.8, 4.5), "gacomm": (95.9, 0.1)},
@@ -28,24 +28,13 @@ THESIS = {  # Table 3.2, success % (mean +- SE)
 }  # fmt: skip
 
 
-def mean_se(xs):
-    n = len(xs)
-    if not n:
-        return math.nan, math.nan
-    m = sum(xs) / n
-    return m, (math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1)) / math.sqrt(n)) if n > 1 else math.nan
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True)
     ap.add_argument("--out", default="docs/results/table_3_2")
     args = ap.parse_args()
-    dirs = []
-    for p in map(pathlib.Path, args.runs):
-        dirs += [p] if (p / "recipe.json").is_file() else sorted(q for q in p.iterdir() if (q / "metrics.csv").is_file())
     groups = defaultdict(list)
-    for d in dirs:
+    for d in find_runs(args.runs):
         task, method, rows = load(d)
         if task.startswith("grid-tj"):
             groups[(task, method)].append(rows)

@@ -188,7 +188,6 @@ def summarize(values_per_seed: list[np.ndarray], reps: int = 2000) -> dict[str, 
 
 def feasibility_rates(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     """Rates over all control steps and episodes of the Robotarium's three checks (learner robots)."""
-    steps = np.maximum(metrics["control_steps"], 1)
     total = float(metrics["control_steps"].sum())
     out = {}
     for k in ("boundary", "collision", "wheel_limit", "any"):
@@ -196,7 +195,6 @@ def feasibility_rates(metrics: dict[str, np.ndarray]) -> dict[str, float]:
         out[f"{k}_step_rate"] = float(v.sum() / max(total, 1.0))
         out[f"{k}_episode_rate"] = float(np.mean(v > 0))
     out["clean_step_rate"] = 1.0 - out["any_step_rate"]
-    _ = steps
     return out
 
 
