@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from magic_mj import robot
+from magic_mj.mjx_quiet import mjx
 from magic_mj.scene import Scene
 
 
