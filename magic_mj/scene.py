@@ -334,11 +334,13 @@ def build(cfg: SceneConfig) -> Scene:
     opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
     opt.iterations = cfg.solver_iterations
     opt.ls_iterations = cfg.solver_ls_iterations
+    # Springs stay enabled (every stiffness is zero): MJX's passive.py zeroes ALL passive forces,
+    # the ball's damping included, when mjDSBL_SPRING or mjDSBL_DAMPER is set, where C MuJoCo
+    # drops only the springs; with the bit set the ball never slowed down under MJX.
     disable = (
         mujoco.mjtDisableBit.mjDSBL_EQUALITY
         | mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS
         | mujoco.mjtDisableBit.mjDSBL_LIMIT
-        | mujoco.mjtDisableBit.mjDSBL_SPRING
     )
     if cfg.fidelity == "planar":
         disable |= mujoco.mjtDisableBit.mjDSBL_GRAVITY

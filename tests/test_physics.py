@@ -103,6 +103,38 @@ def test_robot_pushes_ball(rig):
     assert ball[0] - robot0[0] > R_HULL
 
 
+def test_ball_damping_mjx_equals_c_mujoco(rig):
+    """A ball rolled at 0.6 m/s slows down under MJX exactly as in C MuJoCo, with the documented
+    time constant ball_mass / ball_damping (0.9 s).
+
+    MJX's passive.py drops every passive force, damping included, when mjDSBL_SPRING is set (C
+    MuJoCo drops only springs): the ball then kept 0.600 m/s for 3.3 s under MJX.
+    Tolerances: MJX vs C MuJoCo 2% of the speed at every one of 100 control steps (measured 1e-6,
+    float32 rounding only: no contacts). Against the time constant: the implicit integrator damps
+    each substep by 1 / (1 + h / tau), whose product over 300 substeps of 11 ms lies 2.2% above
+    exp(-t / tau) at 3.3 s; 3% leaves room for that and for the wheeled ball's rolling contact.
+    """
+    tau = rig.scene.config.params.ball_mass / rig.scene.config.params.ball_damping
+    ps = rig.state(SPREAD, (-0.3, -0.8))
+    adr = rig.scene.ball_qvel_adr
+    qvel = ps.qvel.at[adr].set(0.6)
+    if not rig.phys.planar:  # rolling without slip: spin about +y at v / r
+        qvel = qvel.at[adr + 4].set(0.6 / rig.scene.config.params.ball_radius)
+    ps = ps.replace(qvel=qvel)
+    rig.cpu.set_state(jax.tree.map(np.asarray, ps))
+    cpu = []
+    for _ in range(100):
+        rig.cpu.step(np.zeros((5, 2)))
+        cpu.append(np.linalg.norm(rig.cpu.data.qvel[adr : adr + 2]))
+    _, (_, _, speeds) = rig.run_chunk(ps, jnp.zeros((rig.chunk, 5, 2)))
+    mjx_speed, cpu = np.asarray(speeds)[:100, 1], np.array(cpu)
+    t = robot.CONTROL_DT * np.arange(1, 101)
+    print(f"ball speed after 1 s / 3.3 s: MJX {mjx_speed[29]:.4f} / {mjx_speed[99]:.4f}, C {cpu[29]:.4f} / {cpu[99]:.4f}")
+    np.testing.assert_allclose(mjx_speed, cpu, rtol=0.02)
+    np.testing.assert_allclose(cpu, 0.6 * np.exp(-t / tau), rtol=0.03)
+    np.testing.assert_allclose(mjx_speed, 0.6 * np.exp(-t / tau), rtol=0.03)
+
+
 def random_commands(rng, n_steps, hold=30):
     """Random wheel commands held for `hold` control steps, biased forward so robots travel."""
     n_blocks = -(-n_steps // hold)
