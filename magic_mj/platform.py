@@ -4,30 +4,32 @@ from __future__ import annotations
 
 import glob
 import os
-import time
 
 
-def _idlest_core(cores: set[int], sample_s: float = 0.05) -> int:
-    """The core of `cores` with the most idle time over `sample_s` seconds (/proc/stat); the lowest
-    core where /proc/stat cannot be read. Several magic_mj processes started on one host then
-    spread over its cores instead of all landing on the lowest one."""
+def _pinned_counts(cores: set[int]) -> dict[int, int]:
+    """How many other processes are pinned to each single core of `cores` (/proc/*/status)."""
+    counts = dict.fromkeys(cores, 0)
+    me = os.getpid()
+    for status in glob.glob("/proc/[0-9]*/status"):
+        try:
+            if int(status.split("/")[2]) == me:
+                continue
+            with open(status) as f:
+                allowed = next((ln.split()[1] for ln in f if ln.startswith("Cpus_allowed_list:")), "")
+        except (OSError, ValueError, IndexError):
+            continue
+        if allowed.isdigit() and int(allowed) in counts:
+            counts[int(allowed)] += 1
+    return counts
 
-    def idle() -> dict[int, int]:
-        out = {}
-        with open("/proc/stat") as f:
-            for line in f:
-                name, *vals = line.split()
-                if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cores:
-                    out[int(name[3:])] = int(vals[3]) + int(vals[4])  # idle + iowait jiffies
-        return out
 
-    try:
-        before = idle()
-        time.sleep(sample_s)
-        after = idle()
-        return max(sorted(cores), key=lambda c: after.get(c, 0) - before.get(c, 0))
-    except (OSError, ValueError, IndexError):
-        return min(cores)
+def _least_loaded_core(cores: set[int]) -> int:
+    """The core of `cores` with the fewest processes already pinned to it alone (ties: by pid), so
+    several magic_mj processes started on one host spread over its cores instead of all landing
+    on the lowest one."""
+    counts = _pinned_counts(cores)
+    order = sorted(cores)
+    return min(order, key=lambda c: (counts[c], (order.index(c) - os.getpid()) % len(order)))
 
 
 def pin_single_core_on_cpu_hosts() -> bool:
@@ -37,7 +39,7 @@ def pin_single_core_on_cpu_hosts() -> bool:
     executable runs repeatedly with its intra-op thread pool spread over several cores; it did so
     here at batch 64-8192 within a few calls, with and without async dispatch, multi-threaded Eigen
     or YNN fusion, and on jaxlib 0.10.1 too. On one core it never did (docs/physics.md). Must run
-    before `import jax`. The core is the idlest of the inherited affinity set (`taskset -c N`
+    before `import jax`. The core is the one of the inherited affinity set with the fewest processes pinned to it (`taskset -c N`
     chooses it outright). Set MAGIC_MJ_ALL_CORES=1 to opt out.
     """
     if os.environ.get("MAGIC_MJ_ALL_CORES") or not hasattr(os, "sched_setaffinity"):
@@ -46,5 +48,5 @@ def pin_single_core_on_cpu_hosts() -> bool:
         return False
     cores = os.sched_getaffinity(0)
     if len(cores) > 1:
-        os.sched_setaffinity(0, {_idlest_core(cores)})
+        os.sched_setaffinity(0, {_least_loaded_core(cores)})
     return True
