@@ -7,6 +7,10 @@
 
 Sums run over time, envs and agents; log pi includes the gate's log-prob. Dividing by env steps
 (not agent-steps) is the reference's `stat['num_steps']` normalisation over all its processes.
+`alive` in the loss is the mask after the step (`info['alive_mask']` of the transition, as the
+reference weights it; the policy saw the one before), and an agent's return stops where its own
+episode ends (`env.agent_end`, Traffic Junction's `is_completed`). With cut="episodes" the batch
+holds whole episodes (`rollout(min_steps=...)`): returns never bootstrap, as the reference's.
 The reference back-propagates through the graph built while acting; here the policy is re-run over
 the stored trajectory (`rollout.replay`) with the same keys and recorded gate choices, which gives
 the same graphs and so the same gradients, with BPTT cut every `detach_gap` episode steps.
@@ -43,19 +47,28 @@ def reinforce_loss(
     cut: str = "bootstrap",
     message_noise: float | jax.Array = 0.0,
     bound: heads.Bound = "tanh",
+    loss_alive: str = "after",
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The reference loss on one trajectory batch [T, B]; returns (loss, metrics).
 
-    With cut="mask" the unfinished tail is left out of the sums and of the step count.
+    With cut="mask" the unfinished tail is left out of the sums and of the step count; with
+    cut="episodes" the idle steps after each env's last episode are. loss_alive: which alive mask
+    weights the loss, "after" the step (the reference's) or "before" it (what the policy saw).
     Metrics (per env step, as the reference logs them): action_loss, value_loss; entropy is the
     mean over alive agent-steps.
     """
+    if loss_alive not in ("after", "before"):
+        raise ValueError(f"loss_alive must be 'after' or 'before', got {loss_alive!r}")
     out = replay(policy, spec, params, traj, detach_gap=detach_gap, message_noise=message_noise, bound=bound)
     ret, valid = returns_lib.mc_returns(
         traj.reward, traj.terminated, traj.truncated, traj.alive, traj.last_value,
-        gamma=gamma, mean_ratio=mean_ratio, truncation=truncation, trunc_value=traj.trunc_value, cut=cut,
+        gamma=gamma, mean_ratio=mean_ratio, truncation=truncation, trunc_value=traj.trunc_value,
+        agent_end=traj.agent_end, cut=cut,
     )  # fmt: skip
-    w = traj.alive.astype(jnp.float32) * valid[..., None]
+    if traj.step_valid is not None:
+        valid = valid & traj.step_valid
+    alive = traj.next_alive if loss_alive == "after" and traj.next_alive is not None else traj.alive
+    w = alive.astype(jnp.float32) * valid[..., None]
     n_steps = jnp.maximum(valid.sum(), 1).astype(jnp.float32)
     adv = ret - jax.lax.stop_gradient(out.value)
     action_loss = -(w * adv * out.log_prob).sum() / n_steps

@@ -14,7 +14,9 @@ truncation (the time limit ended the episode, `truncated & ~terminated`):
     invalid, so it is left out of the loss (its stored next observation is the reset one).
 cut (the batch ends mid-episode at T-1):
   "bootstrap": the tail bootstraps from `last_value` = V(s_T) (default);
-  "mask": steps of episodes that don't end inside the batch are marked invalid for the loss.
+  "mask": steps of episodes that don't end inside the batch are marked invalid for the loss;
+  "episodes": the batch holds whole episodes (the reference's batching, `rollout(min_steps=...)`):
+    computed as "mask", which then only drops the idle steps after each env's last episode.
 """
 
 from __future__ import annotations
@@ -25,14 +27,15 @@ import jax
 import jax.numpy as jnp
 
 Truncation = Literal["terminal", "bootstrap", "drop"]
-Cut = Literal["bootstrap", "mask"]
+Cut = Literal["bootstrap", "mask", "episodes"]
+CUTS: tuple[str, ...] = ("bootstrap", "mask", "episodes")
 
 
 def _check_modes(truncation: str, cut: str, allowed_truncation: tuple[str, ...]) -> None:
     if truncation not in allowed_truncation:
         raise ValueError(f"truncation must be one of {allowed_truncation}, got {truncation!r}")
-    if cut not in ("bootstrap", "mask"):
-        raise ValueError(f"cut must be 'bootstrap' or 'mask', got {cut!r}")
+    if cut not in CUTS:
+        raise ValueError(f"cut must be one of {CUTS}, got {cut!r}")
 
 
 def _agent_axis(flag: jax.Array) -> jax.Array:
@@ -92,7 +95,7 @@ def mc_returns(
       last_value: [*batch, A] V(s_T); needed for cut="bootstrap".
     Returns:
       returns [T, *batch, A] float32 and valid [T, *batch] bool (False only on the unfinished tail
-      with cut="mask"; the returns there are the partial sums and must not be used).
+      with cut="mask" or "episodes"; the returns there are partial sums and must not be used).
     """
     _check_modes(truncation, cut, ("terminal", "bootstrap"))
     reward = reward.astype(jnp.float32)

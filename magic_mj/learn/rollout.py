@@ -80,6 +80,11 @@ class Trajectory:
     trunc_value: jax.Array | None  # [T, B, A] V(pre-reset final state) where time-outs happen
     init_carry: Any  # [B, A, ...] carry entering step 0
     last_value: jax.Array  # [B, A] V(s_T), for bootstrapping the cut at the batch end
+    next_alive: jax.Array | None = None  # [T, B, A] alive after the step (pre-reset; the reference's
+    #   `info['alive_mask']` that weights its loss)
+    agent_end: jax.Array | None = None  # [T, B, A] the agent's own episode ended at t (`env.agent_end`)
+    step_valid: jax.Array | None = None  # [T, B] the step is part of the batch (None: all are);
+    #   False on the idle steps after an env's last whole episode (`rollout(min_steps=...)`)
 
     @property
     def done(self) -> jax.Array:
@@ -187,6 +192,106 @@ def refresh_reset_pool(env: Env, state: RolloutState, key: jax.Array) -> Rollout
     return state.replace(reset_pool=pool, pool_next=jnp.zeros((), jnp.int32))
 
 
+def start_episodes(env: Env, policy: Policy, state: RolloutState, key: jax.Array) -> RolloutState:
+    """Fresh episodes in every env (new resets from `key`) with initial carries; the pool is kept.
+
+    The reference's batching starts every batch with new episodes (`trainer.run_batch`); call this
+    before `rollout(..., min_steps=...)`.
+    """
+    num_envs = state.ep_step.shape[0]
+    return state.replace(
+        env_state=_reset_batch(env, jax.random.split(key, num_envs)),
+        carry=batched_initial_carry(policy, env.n_agents, num_envs),
+        comm_action=jnp.ones_like(state.comm_action),
+        ep_step=jnp.zeros_like(state.ep_step),
+    )
+
+
+def episodes_scan_len(min_steps: int, max_steps: int) -> int:
+    """Scan length that holds whole episodes until an env has >= min_steps steps: the last episode
+    may start at step min_steps - 1 and last max_steps steps."""
+    return min_steps + max_steps - 1
+
+
+def _advance(rs: RolloutState, nxt: EnvState, carry, comm_action, init_carry, active, draw) -> RolloutState:
+    """The rollout state after one step: envs in `draw` [B] restart from distinct unused pool
+    entries (in env order); inactive envs (`active` [B] False) stand still; None: all active."""
+    pool_size = jax.tree.leaves(rs.reset_pool)[0].shape[0]
+    idx = (rs.pool_next + jnp.cumsum(draw) - 1) % pool_size
+    fresh = jax.tree.map(lambda x: x[idx], rs.reset_pool)
+    ep_step = rs.ep_step + 1
+    if active is not None:  # idle envs keep their state (skipped otherwise: a copy of every leaf)
+        nxt, carry = tree_where(active, nxt, rs.env_state), tree_where(active, carry, rs.carry)
+        comm_action, ep_step = jnp.where(active[:, None], comm_action, rs.comm_action), rs.ep_step + active
+    return RolloutState(
+        env_state=tree_where(draw, fresh, nxt),
+        carry=tree_where(draw, init_carry, carry),
+        comm_action=jnp.where(draw[:, None], 1, comm_action).astype(jnp.int32),
+        ep_step=jnp.where(draw, 0, ep_step),
+        reset_pool=rs.reset_pool,
+        pool_next=(rs.pool_next + draw.sum()) % pool_size,
+    )
+
+
+def _record(env: Env, es: EnvState, nxt: EnvState, rs: RolloutState, out, action, log_prob, pol_keys, link,
+            trunc_value, active) -> dict[str, Any]:  # fmt: skip
+    """One step's Trajectory fields; with `active` [B], idle envs' steps are blanked (no reward,
+    no agent alive, no episode end) and `step_valid` says which steps are real."""
+    done = nxt.done
+    on = jnp.ones_like(done) if active is None else active
+    return dict(
+        obs=es.obs,
+        alive=es.alive & on[:, None],
+        action=action,
+        comm_action=out.comm_action.astype(jnp.int32),
+        reward=jnp.where(on[:, None], nxt.reward, 0.0),
+        terminated=nxt.terminated & on,
+        truncated=nxt.truncated & on,
+        value=out.value,
+        log_prob=log_prob,
+        policy_key=pol_keys,
+        ep_step=rs.ep_step,
+        density=graph_density(out.graphs, es.alive),
+        metrics={name: jnp.where(done & on, v, 0.0) for name, v in nxt.metrics.items()},
+        link_mask=link,
+        trunc_value=trunc_value,
+        next_alive=nxt.alive & on[:, None],
+        agent_end=jax.vmap(env.agent_end)(nxt) & on[:, None],
+        step_valid=None if active is None else active,
+    )
+
+
+def _acting(policy, params, spec, num_envs, link_mask_fn, message_noise, bound):
+    """The rollout's two policy calls over B envs: `act(env_state, carry, keys[3])` (sample and
+    score actions) and `value_at(env_state, carry, k_policy, k_link)` (V only, for bootstraps)."""
+
+    def link_masks(k, env_state):
+        if link_mask_fn is None:
+            return None
+        return jax.vmap(link_mask_fn)(jax.random.split(k, num_envs), env_state)
+
+    def act(es, carry, k):
+        link = link_masks(k[2], es)
+        pol_keys = jax.random.split(k[0], num_envs)
+        out, carry = policy_step(
+            policy, params, es.obs, es.alive, carry, pol_keys, link_mask=link, message_noise=message_noise
+        )
+        action = jax.vmap(lambda d, kk: heads.sample(spec, d, kk, bound=bound))(
+            out.dist, jax.random.split(k[1], num_envs)
+        )
+        log_prob = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, action)
+        return out, carry, action, log_prob + out.comm_logp, pol_keys, link
+
+    def value_at(es, carry, k_pol, k_link):
+        out, _ = policy_step(
+            policy, params, es.obs, es.alive, carry, jax.random.split(k_pol, num_envs),
+            link_mask=link_masks(k_link, es), message_noise=message_noise,
+        )  # fmt: skip
+        return out.value
+
+    return act, value_at
+
+
 def rollout(
     env: Env,
     policy: Policy,
@@ -199,6 +304,7 @@ def rollout(
     message_noise: float | jax.Array = 0.0,
     bootstrap_truncation: bool = False,
     bound: heads.Bound = "tanh",
+    min_steps: int | None = None,
 ) -> tuple[RolloutState, Trajectory]:
     """Run `num_steps` steps of every env with the policy; auto-reset finished envs from the pool.
 
@@ -206,89 +312,53 @@ def rollout(
       (`Trajectory.trunc_value`), for learners that bootstrap time-outs. It costs one more policy
       evaluation, done only at steps where some env timed out.
     bound: how continuous actions respect the action bounds (`heads` module docstring).
+    min_steps: whole episodes, the reference's batching (`trainer.run_batch`): each env runs
+      episodes until it has >= min_steps steps, then idles (`Trajectory.step_valid` False). Start
+      from `start_episodes`; num_steps must be >= `episodes_scan_len(min_steps, env.max_steps)`.
 
     The action log-prob is `heads.log_prob` of the sampled action, the same function `replay` uses,
     so a replay with unchanged params reproduces it exactly (ratio 1).
     """
-    spec = env.action_spec
+    if min_steps is not None and num_steps < episodes_scan_len(min_steps, env.max_steps):
+        raise ValueError(
+            f"rollout: num_steps {num_steps} can cut episodes; whole episodes until {min_steps} steps "
+            f"need {episodes_scan_len(min_steps, env.max_steps)} (max_steps {env.max_steps})"
+        )
     num_envs = state.ep_step.shape[0]
-    pool_size = jax.tree.leaves(state.reset_pool)[0].shape[0]
     init_carry = batched_initial_carry(policy, env.n_agents, num_envs)
+    act, value_at = _acting(policy, params, env.action_spec, num_envs, link_mask_fn, message_noise, bound)
 
-    def link_masks(k, env_state):
-        if link_mask_fn is None:
+    def trunc_values(nxt, carry, k_boot, out):
+        if not bootstrap_truncation:
             return None
-        return jax.vmap(link_mask_fn)(jax.random.split(k, num_envs), env_state)
+        time_out = jnp.logical_and(nxt.truncated, jnp.logical_not(nxt.terminated))
+        value = jax.lax.cond(
+            jnp.any(time_out), lambda: value_at(nxt, carry, k_boot, k_boot), lambda: jnp.zeros_like(out.value)
+        )
+        return jnp.where(time_out[:, None], value, 0.0)
 
-    def step(rs: RolloutState, k):
-        k_pol, k_act, k_link, k_boot = jax.random.split(k, 4)
+    def step(carry_in, k):
+        rs, taken, active = carry_in
+        ks = jax.random.split(k, 4)
         es = rs.env_state
-        pol_keys = jax.random.split(k_pol, num_envs)
-        link = link_masks(k_link, es)
-        out, carry = policy_step(
-            policy, params, es.obs, es.alive, rs.carry, pol_keys, link_mask=link, message_noise=message_noise
-        )
-        act_keys = jax.random.split(k_act, num_envs)
-        action = jax.vmap(lambda d, kk: heads.sample(spec, d, kk, bound=bound))(out.dist, act_keys)
-        log_prob = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, action)
-        log_prob = log_prob + out.comm_logp
+        out, carry, action, log_prob, pol_keys, link = act(es, rs.carry, ks)
         nxt = jax.vmap(env.step)(es, action)
-        done = nxt.done
-
-        trunc_value = None
-        if bootstrap_truncation:
-            time_out = jnp.logical_and(nxt.truncated, jnp.logical_not(nxt.terminated))
-
-            def final_value():
-                boot_out, _ = policy_step(
-                    policy, params, nxt.obs, nxt.alive, carry, jax.random.split(k_boot, num_envs),
-                    link_mask=link_masks(k_boot, nxt), message_noise=message_noise,
-                )  # fmt: skip
-                return boot_out.value
-
-            trunc_value = jax.lax.cond(jnp.any(time_out), final_value, lambda: jnp.zeros_like(out.value))
-            trunc_value = jnp.where(time_out[:, None], trunc_value, 0.0)
-
-        # Finished envs take distinct unused pool entries, in env order.
-        idx = (rs.pool_next + jnp.cumsum(done) - 1) % pool_size
-        fresh = jax.tree.map(lambda x: x[idx], rs.reset_pool)
-        new_rs = RolloutState(
-            env_state=tree_where(done, fresh, nxt),
-            carry=tree_where(done, init_carry, carry),
-            comm_action=jnp.where(done[:, None], 1, out.comm_action).astype(jnp.int32),
-            ep_step=jnp.where(done, 0, rs.ep_step + 1),
-            reset_pool=rs.reset_pool,
-            pool_next=(rs.pool_next + done.sum()) % pool_size,
-        )
-        record = dict(
-            obs=es.obs,
-            alive=es.alive,
-            action=action,
-            comm_action=out.comm_action.astype(jnp.int32),
-            reward=nxt.reward,
-            terminated=nxt.terminated,
-            truncated=nxt.truncated,
-            value=out.value,
-            log_prob=log_prob,
-            policy_key=pol_keys,
-            ep_step=rs.ep_step,
-            density=graph_density(out.graphs, es.alive),
-            metrics={name: jnp.where(done, v, 0.0) for name, v in nxt.metrics.items()},
-            link_mask=link,
-            trunc_value=trunc_value,
-        )
-        return new_rs, record
+        trunc_value = trunc_values(nxt, carry, ks[3], out)
+        record = _record(env, es, nxt, rs, out, action, log_prob, pol_keys, link, trunc_value, active)
+        if active is None:
+            return (_advance(rs, nxt, carry, out.comm_action, init_carry, None, nxt.done), None, None), record
+        taken = taken + active
+        still = active & ~(nxt.done & (taken >= min_steps))
+        new_rs = _advance(rs, nxt, carry, out.comm_action, init_carry, active, nxt.done & still)
+        return (new_rs, taken, still), record
 
     k_steps, k_last = jax.random.split(key)
-    final, rec = jax.lax.scan(step, state, jax.random.split(k_steps, num_steps))
-    k_last_pol, k_last_link = jax.random.split(k_last)
-    last_out, _ = policy_step(
-        policy, params, final.env_state.obs, final.env_state.alive, final.carry,
-        jax.random.split(k_last_pol, num_envs), link_mask=link_masks(k_last_link, final.env_state),
-        message_noise=message_noise,
-    )  # fmt: skip
-    traj = Trajectory(**rec, init_carry=state.carry, last_value=last_out.value)
-    return final, traj
+    counters = (
+        (None, None) if min_steps is None else (jnp.zeros(num_envs, jnp.int32), jnp.ones(num_envs, bool))
+    )
+    (final, _, _), rec = jax.lax.scan(step, (state, *counters), jax.random.split(k_steps, num_steps))
+    last_value = value_at(final.env_state, final.carry, *jax.random.split(k_last))
+    return final, Trajectory(**rec, init_carry=state.carry, last_value=last_value)
 
 
 @struct.dataclass

@@ -7,8 +7,10 @@
 
     summary = run_training(config, env, policy, "runs/x")    # logs, checkpoints, resume
 
-One update = refresh the reset pool, roll out `rollout_len` steps of `num_envs` envs, then one
-REINFORCE step (the thesis's algorithm) or PPO epochs over the batch. Everything inside is pure
+One update = refresh the reset pool, roll out `rollout_len` steps of `num_envs` envs (with
+cut="episodes": fresh episodes in every env, each run whole until the env has >= rollout_len steps,
+the reference's batching), then one REINFORCE step (the thesis's algorithm) or PPO epochs over the
+batch. Everything inside is pure
 JAX, so the driver jit-compiles `updates_per_chunk` updates as a single `lax.scan`.
 """
 
@@ -37,9 +39,11 @@ from magic_mj.learn.rollout import (
     LinkMaskFn,
     RolloutState,
     Trajectory,
+    episodes_scan_len,
     init_rollout_state,
     refresh_reset_pool,
     rollout,
+    start_episodes,
 )
 from magic_mj.policies.base import Policy
 from magic_mj.tasks.base import Env
@@ -47,7 +51,8 @@ from magic_mj.tasks.base import Env
 Learner = Literal["reinforce", "ppo"]
 LEARNERS: tuple[str, ...] = ("reinforce", "ppo")
 TRUNCATIONS: tuple[str, ...] = ("auto", "terminal", "bootstrap", "drop")
-CUTS: tuple[str, ...] = ("bootstrap", "mask")
+CUTS: tuple[str, ...] = ("bootstrap", "mask", "episodes")
+LOSS_ALIVE: tuple[str, ...] = ("auto", "after", "before")
 OPTIMIZERS: tuple[str, ...] = ("auto", "rmsprop", "adam")
 
 RESUMABLE_FIELDS: tuple[str, ...] = (
@@ -72,9 +77,11 @@ class TrainConfig:
     num_envs: int = 16
     """Envs stepped in parallel (the reference runs 16 processes)."""
     rollout_len: int = 500
-    """Steps per env per update; episodes continue across updates (the reference: >= 500 per process)."""
+    """Steps per env per update; episodes continue across updates, except with cut="episodes":
+    whole episodes until the env has >= rollout_len steps (the reference: >= 500 per process)."""
     total_steps: int = 1_000_000
-    """Env steps to train for, rounded up to whole updates."""
+    """Env steps to train for, rounded up to whole updates of num_envs * rollout_len steps (with
+    cut="episodes" an update holds at least that many; the logs count the real steps)."""
     seed: int = 0
     lr: float = 1e-3
     gamma: float = 1.0
@@ -84,8 +91,13 @@ class TrainConfig:
     """Cut back-propagation through the LSTM carry every this many episode steps."""
     mean_ratio: float = 0.0
     """REINFORCE returns: weight of the team-mean return against the agent's own (0: MAGIC's)."""
-    cut: Literal["bootstrap", "mask"] = "bootstrap"
-    """Episodes cut by the batch end: bootstrap from V at the cut, or leave their tail out of the loss."""
+    cut: Literal["bootstrap", "mask", "episodes"] = "bootstrap"
+    """Episodes cut by the batch end: bootstrap from V at the cut, or leave their tail out of the
+    loss ("mask"); "episodes": never cut (every update starts fresh episodes and runs each to its
+    end: Monte-Carlo returns, BPTT's detach grid aligned to episode starts, as the reference)."""
+    loss_alive: Literal["auto", "after", "before"] = "auto"
+    """Alive mask weighting REINFORCE's loss: "after" the step (the reference's `info['alive_mask']`)
+    or "before" it (what the policy saw); "auto" = after for reinforce, before for ppo."""
     truncation: Literal["auto", "terminal", "bootstrap", "drop"] = "auto"
     """Time-outs: "terminal" (the reference), "bootstrap" from V of the final state, "drop" the
     step (PPO only); "auto" = terminal for reinforce, bootstrap for ppo."""
@@ -102,7 +114,8 @@ class TrainConfig:
     message_noise: float = 0.0
     """Std of Gaussian noise on every message during training (passed to policy.apply)."""
     reset_pool_size: int = 0
-    """Pre-computed reset states per update; 0 means num_envs."""
+    """Pre-computed reset states per update; 0 means num_envs (cut="episodes": num_envs *
+    ceil(rollout_len / 10), enough restarts for episodes of 10 steps on average)."""
     ppo: PPOConfig = PPOConfig()
     updates_per_chunk: int = 10
     """Updates compiled into one lax.scan by `run_training`."""
@@ -126,6 +139,13 @@ class TrainConfig:
             f"truncation must be one of {TRUNCATIONS}, got {self.truncation!r}",
         )
         need(self.cut in CUTS, f"cut must be one of {CUTS}, got {self.cut!r}")
+        need(
+            self.loss_alive in LOSS_ALIVE, f"loss_alive must be one of {LOSS_ALIVE}, got {self.loss_alive!r}"
+        )
+        need(
+            not (self.learner == "ppo" and self.loss_alive == "after"),
+            "loss_alive='after' is for reinforce; ppo weights its loss with the alive mask the policy saw",
+        )
         need(self.optimizer in OPTIMIZERS, f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
         need(
             self.action_bound in ("tanh", "clip"),
@@ -172,6 +192,19 @@ class TrainConfig:
         if self.truncation != "auto":
             return self.truncation
         return "terminal" if self.learner == "reinforce" else "bootstrap"
+
+    @property
+    def pool_size(self) -> int:
+        """Reset states drawn per update (`reset_pool_size` resolved)."""
+        if self.reset_pool_size:
+            return self.reset_pool_size
+        return self.num_envs * (math.ceil(self.rollout_len / 10) if self.cut == "episodes" else 1)
+
+    @property
+    def resolved_loss_alive(self) -> str:
+        if self.loss_alive != "auto":
+            return self.loss_alive
+        return "after" if self.learner == "reinforce" else "before"
 
     @property
     def resolved_optimizer(self) -> str:
@@ -233,7 +266,8 @@ class TrainFns(NamedTuple):
 
 
 def episode_stats(traj: Trajectory, metric_names: Sequence[str]) -> dict[str, jax.Array]:
-    """Means over the episodes that ended in this batch (NaN when none did), and communication stats."""
+    """Means over the episodes that ended in this batch (NaN when none did), communication stats,
+    and `batch_env_steps`, the env steps the batch holds."""
     done = traj.done
     n_ep = done.sum()
     out = {"episodes": n_ep.astype(jnp.float32)}
@@ -247,6 +281,8 @@ def episode_stats(traj: Trajectory, metric_names: Sequence[str]) -> dict[str, ja
     can_talk = (traj.alive.sum(-1) >= 2).astype(jnp.float32)[..., None]
     out["density"] = (can_talk * traj.density).sum((0, 1)) / jnp.maximum(can_talk.sum((0, 1)), 1.0)
     out["agent_steps"] = alive.sum()
+    steps = done.size if traj.step_valid is None else traj.step_valid.sum()
+    out["batch_env_steps"] = jnp.asarray(steps, jnp.float32)
     return out
 
 
@@ -277,7 +313,10 @@ def make_train(
     if config.learner == "reinforce":
 
         def learn(params, opt_state, traj, key):
-            return reinforce_update(params, opt_state, traj, key, mean_ratio=config.mean_ratio, **common)
+            return reinforce_update(
+                params, opt_state, traj, key, mean_ratio=config.mean_ratio,
+                loss_alive=config.resolved_loss_alive, **common,
+            )  # fmt: skip
     else:
 
         def learn(params, opt_state, traj, key):
@@ -289,18 +328,24 @@ def make_train(
         return TrainState(
             params=params,
             opt_state=optimizer.init(params),
-            rollout=init_rollout_state(env, policy, k_env, config.num_envs, config.reset_pool_size),
+            rollout=init_rollout_state(env, policy, k_env, config.num_envs, config.pool_size),
             key=key,
             update=jnp.zeros((), jnp.int32),
         )
 
+    episodes = config.cut == "episodes"
+    scan_len = episodes_scan_len(config.rollout_len, env.max_steps) if episodes else config.rollout_len
+
     def update(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         key, k_pool, k_roll, k_learn = jax.random.split(state.key, 4)
         rs = refresh_reset_pool(env, state.rollout, k_pool)
+        if episodes:
+            rs = start_episodes(env, policy, rs, jax.random.fold_in(k_pool, 1))
         rs, traj = rollout(
-            env, policy, state.params, rs, k_roll, config.rollout_len,
+            env, policy, state.params, rs, k_roll, scan_len,
             link_mask_fn=link_mask_fn, message_noise=config.message_noise,
             bootstrap_truncation=truncation == "bootstrap", bound=config.action_bound,
+            min_steps=config.rollout_len if episodes else None,
         )  # fmt: skip
         params, opt_state, learn_metrics = learn(state.params, state.opt_state, traj, k_learn)
         metrics = {**episode_stats(traj, env.metric_names), **learn_metrics}
@@ -368,7 +413,8 @@ _CURVES = (
 class RunLogger:
     """CSV + TensorBoard + JSON summary + learning-curve PNG for one run directory."""
 
-    def __init__(self, out_dir: pathlib.Path, start_update: int, steps_per_update: int):
+    def __init__(self, out_dir: pathlib.Path, start_update: int, steps_per_update: int,
+                 start_env_steps: int | None = None):  # fmt: skip
         from tensorboardX import SummaryWriter
 
         self.out_dir = out_dir
@@ -387,7 +433,9 @@ class RunLogger:
             self._rewrite_csv()
         else:
             self.csv_path.unlink(missing_ok=True)
-        purge = start_update * steps_per_update + 1 if start_update > 0 else None
+        if start_env_steps is None:
+            start_env_steps = start_update * steps_per_update
+        purge = start_env_steps + 1 if start_update > 0 else None
         self.tb = SummaryWriter(str(out_dir / "tb"), purge_step=purge)
 
     def _rewrite_csv(self) -> None:
@@ -443,16 +491,17 @@ class RunLogger:
         self.tb.close()
 
 
-def _row(update: int, config: TrainConfig, metrics: dict[str, np.ndarray], i: int, dt_per_update: float,
+def _row(update: int, env_steps: float, metrics: dict[str, np.ndarray], i: int, dt_per_update: float,
          elapsed: float) -> dict[str, float]:  # fmt: skip
-    row = {"update": float(update), "env_steps": float(update * config.steps_per_update), "time_s": elapsed}
-    row["env_sps"] = config.steps_per_update / dt_per_update
+    """The logged row of update `update` (the i-th of a chunk); env_steps counts the real steps so far."""
+    row = {"update": float(update), "env_steps": float(env_steps), "time_s": elapsed}
+    row["env_sps"] = float(metrics["batch_env_steps"][i]) / dt_per_update
     row["agent_sps"] = float(metrics["agent_steps"][i]) / dt_per_update
     for k, v in metrics.items():
         if k == "density":
             for r in range(v.shape[-1]):
                 row[f"density_r{r}"] = float(v[i, r])
-        elif k != "agent_steps":
+        elif k not in ("agent_steps", "batch_env_steps"):
             row[k] = float(v[i])
     return row
 
@@ -500,12 +549,13 @@ def run_training(
                 "continue that run or choose another output directory"
             )
         if latest is not None:
-            ckpt_lib.check_meta(ckpt.read_meta(latest), meta, ignore=RESUMABLE_FIELDS)
+            saved = ckpt.read_meta(latest)
+            ckpt_lib.check_meta(saved, meta, ignore=RESUMABLE_FIELDS)
             state, _ = ckpt.restore(jax.eval_shape(fns.init, jax.random.key(config.seed)), latest)
-            start = latest
+            start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
         else:
             state = jax.jit(fns.init)(jax.random.key(config.seed))
-            start = 0
+            start = (0, 0)
         state = place_on_devices(config, state)
         ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
         return _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks)
@@ -523,13 +573,14 @@ def place_on_devices(config: TrainConfig, state: TrainState) -> TrainState:
     if n > jax.device_count():
         raise ValueError(f"num_devices={n} but only {jax.device_count()} devices are visible")
     mesh = distributed.make_mesh(jax.devices()[:n])
-    return distributed.shard_train_state(state, mesh, (config.num_envs, config.reset_pool_size or config.num_envs))
+    return distributed.shard_train_state(state, mesh, (config.num_envs, config.pool_size))
 
 
-def _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks):
+def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
     from tqdm.auto import tqdm
 
-    logger = RunLogger(out, start, config.steps_per_update)
+    start, start_steps = start_at
+    logger = RunLogger(out, start, config.steps_per_update, start_env_steps=start_steps)
     total = config.num_updates
     chunk_fns: dict[int, Any] = {}
     compile_s = 0.0
@@ -544,10 +595,10 @@ def _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks):
         return chunk_fns[n]
 
     def save(u, st):
-        ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": u * config.steps_per_update})
+        ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": steps})
 
     bar = tqdm(total=total, initial=start, unit="upd", disable=not progress, dynamic_ncols=True)
-    u, train_s, stop = start, 0.0, False
+    u, steps, train_s, stop = start, start_steps, 0.0, False
     # Wall time continues from the run we resume.
     t_start = time.perf_counter() - (logger.rows[-1]["time_s"] if logger.rows else 0.0)
     try:
@@ -561,7 +612,8 @@ def _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks):
             dt = time.perf_counter() - t0
             train_s += dt
             for i in range(n):
-                row = _row(u + i + 1, config, metrics, i, dt / n, time.perf_counter() - t_start)
+                steps += int(metrics["batch_env_steps"][i])
+                row = _row(u + i + 1, steps, metrics, i, dt / n, time.perf_counter() - t_start)
                 if (u + i + 1) % config.log_every == 0 or u + i + 1 == total:
                     logger.log(row)
                 for cb in callbacks:
@@ -585,12 +637,12 @@ def _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks):
     summary = {
         **meta,
         "updates": u,
-        "env_steps": u * config.steps_per_update,
+        "env_steps": steps,
         "resumed_from": start or None,
         "stopped_early": stop,
         "compile_s": compile_s,
         "train_s": train_s,
-        "env_sps": (u - start) * config.steps_per_update / train_s if train_s > 0 else math.nan,
+        "env_sps": (steps - start_steps) / train_s if train_s > 0 else math.nan,
         "final": {k: _nanmean([r[k] for r in last]) for k in (logger.columns or ()) if k not in _BOOKKEEPING},
         "files": {
             "csv": "metrics.csv",

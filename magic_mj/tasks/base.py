@@ -100,6 +100,12 @@ class Env(abc.ABC):
             self._step_jit = jax.jit(self._step)
         return self._step_jit(state, jnp.asarray(action))
 
+    def agent_end(self, state: EnvState) -> jax.Array:
+        """[n_agents] bool: agents whose own episode ended with the step that produced `state` while
+        the env goes on (Traffic Junction's `info['is_completed']`); learners stop their returns
+        there. Default: none."""
+        return jnp.zeros(state.alive.shape, bool)
+
     def check_action(self, action) -> None:
         """Raise a ValueError naming the problem if `action` can't be an action of this env.
 

@@ -337,6 +337,11 @@ class GridTrafficJunction(Env):
         obs = jnp.concatenate([head, window.reshape(cfg.n_agents, -1)], -1)
         return obs * alive[:, None]
 
+    def agent_end(self, state: EnvState) -> jax.Array:
+        """[N_max] bool: cars that finished their route in the step (`info['is_completed']`); the
+        reference stops a car's return chain there (`episode_mini_mask`)."""
+        return state.task.is_completed
+
     # ---------------------------------------------------------------- dynamics
     def _reset(self, key: jax.Array) -> EnvState:
         n = self.config.n_agents

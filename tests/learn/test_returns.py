@@ -203,3 +203,55 @@ def test_missing_inputs_and_bad_modes_raise():
         R.gae(d["reward"], d["value"], d["terminated"], d["truncated"], d["last_value"], cut="tail")
     with pytest.raises(ValueError, match="trunc_value"):
         R.gae(d["reward"], d["value"], d["terminated"], d["truncated"], d["last_value"])
+
+
+def _reference_compute_grad_returns(reward, episode_mask, mini_mask, gamma=1.0, mean_ratio=0.0):
+    """`trainer.py::compute_grad`'s loop over one process's concatenated batch, as written there."""
+    n = reward.shape[1]
+    coop, ncoop, returns = np.zeros((len(reward), n)), np.zeros((len(reward), n)), np.zeros((len(reward), n))
+    prev_coop = prev_ncoop = 0
+    for i in reversed(range(len(reward))):
+        coop[i] = reward[i] + gamma * prev_coop * episode_mask[i]
+        ncoop[i] = reward[i] + gamma * prev_ncoop * episode_mask[i] * mini_mask[i]
+        prev_coop, prev_ncoop = coop[i].copy(), ncoop[i].copy()
+        returns[i] = mean_ratio * coop[i].mean() + (1 - mean_ratio) * ncoop[i]
+    return returns
+
+
+@pytest.mark.parametrize("mean_ratio", [0.0, 1.0])
+def test_whole_episode_returns_are_the_reference_recursion(mean_ratio):
+    # Two "processes" (envs) of whole episodes, lengths 4+3+2 and 5+4 (then 1 idle step); the last
+    # step of an episode is a time-out or a termination; some agents complete (TJ's is_completed)
+    # mid-episode, one of them on the episode's last step (where the reference keeps mini_mask 1).
+    rng = np.random.default_rng(5)
+    lengths = [(4, 3, 2), (5, 4)]
+    t_len, n = 10, 3
+    reward = rng.normal(size=(t_len, 2, n)).astype(np.float32)
+    terminated, truncated = np.zeros((t_len, 2), bool), np.zeros((t_len, 2), bool)
+    valid = np.zeros((t_len, 2), bool)
+    completed = np.zeros((t_len, 2, n), bool)
+    completed[1, 0, 2] = completed[5, 0, 0] = completed[3, 1, 1] = completed[8, 1, 2] = True
+    for b, eps in enumerate(lengths):
+        ends = np.cumsum(eps) - 1
+        terminated[ends[::2], b] = True
+        truncated[ends[1::2], b] = True
+        valid[: ends[-1] + 1, b] = True
+    reward[~valid] = 0.0
+    alive = np.ones((t_len, 2, n), bool) & valid[..., None]
+    ret, ok = R.mc_returns(
+        jnp.asarray(reward), jnp.asarray(terminated), jnp.asarray(truncated), jnp.asarray(alive),
+        mean_ratio=mean_ratio, agent_end=jnp.asarray(completed), cut="episodes",
+    )  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(ok), valid)  # only the idle step is left out
+    for b in range(2):
+        m = valid[:, b]
+        done = terminated[m, b] | truncated[m, b]
+        episode_mask = np.where(done, 0.0, 1.0)[:, None].repeat(n, 1)
+        mini_mask = np.where(
+            done[:, None], 1.0, 1.0 - completed[m, b]
+        )  # `if done: ... else: 1 - is_completed`
+        want = _reference_compute_grad_returns(reward[m, b], episode_mask, mini_mask, mean_ratio=mean_ratio)
+        np.testing.assert_allclose(np.asarray(ret)[m, b], want, rtol=1e-6, atol=1e-6)
+    # The completion cuts an agent's own chain: agent 2 of env 0 completed at t=1 gets r[1] alone.
+    if mean_ratio == 0.0:
+        assert float(ret[1, 0, 2]) == pytest.approx(float(reward[1, 0, 2]))

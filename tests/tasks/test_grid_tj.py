@@ -328,3 +328,59 @@ def test_bad_actions_and_configs_raise():
     with pytest.raises(ValueError, match="unknown config fields"):
         grid_tj.make_env("grid-tj-easy", nagents=3)
     assert env.name == "grid-tj-easy"
+
+
+def test_completion_cuts_the_return_and_the_loss_weights_the_after_step_alive_mask():
+    # One car slot, certain arrivals: the car enters at step 0 (it was dead when the policy acted),
+    # drives the 7-cell route, leaves at step 7 and a new car takes its slot in the same step.
+    from magic_mj.learn import returns as returns_lib
+    from magic_mj.learn import rollout as R
+    from magic_mj.learn.reinforce import reinforce_loss
+    from tests.learn.toy_policy import ToyPolicy
+
+    env = env_of("easy", add_rate=1.0, n_agents=1, max_steps=12)
+    state = env.reset(jax.random.PRNGKey(3))
+    seen = {k: [] for k in ("obs", "alive", "reward", "next_alive", "agent_end", "truncated")}
+    for _ in range(12):
+        seen["obs"].append(state.obs)
+        seen["alive"].append(state.alive)
+        state = env.step(state, acts(GAS))
+        for k, v in (("reward", state.reward), ("next_alive", state.alive), ("truncated", state.truncated)):
+            seen[k].append(v)
+        seen["agent_end"].append(env.agent_end(state))
+    ep = {k: jnp.stack(v)[:, None] for k, v in seen.items()}  # [T=12, B=1, ...]
+    end = np.asarray(ep["agent_end"])[:, 0, 0]
+    assert end.tolist() == [t == 7 for t in range(12)] and bool(ep["next_alive"][7, 0, 0])  # respawned
+    assert not bool(ep["alive"][0, 0, 0]) and bool(ep["next_alive"][0, 0, 0])  # arrived at step 0
+    r = np.asarray(ep["reward"])[:, 0, 0]
+    np.testing.assert_allclose(r, [0, -0.01, -0.02, -0.03, -0.04, -0.05, -0.06, 0, -0.01, -0.02, -0.03, -0.04],
+                               atol=1e-7)  # fmt: skip
+
+    no = jnp.zeros((12, 1), bool)
+    ret, _ = returns_lib.mc_returns(ep["reward"], no, ep["truncated"], ep["alive"], agent_end=ep["agent_end"],
+                                    cut="episodes")  # fmt: skip
+    # The first car's chain stops at its completion (step 7); the second car's penalties stay out.
+    want = np.array([r[t:8].sum() if t <= 7 else r[t:].sum() for t in range(12)])
+    np.testing.assert_allclose(np.asarray(ret)[:, 0, 0], want, atol=1e-6)
+
+    policy = ToyPolicy(env.obs_size, env.action_spec, hidden=4)
+    params = policy.init(jax.random.key(0), 1)
+    traj = R.Trajectory(
+        obs=ep["obs"], alive=ep["alive"], action=jnp.zeros((12, 1, 1, 1), jnp.int32),
+        comm_action=jnp.ones((12, 1, 1), jnp.int32), reward=ep["reward"], terminated=no, truncated=ep["truncated"],
+        value=jnp.zeros((12, 1, 1)), log_prob=jnp.zeros((12, 1, 1)),
+        policy_key=jax.random.split(jax.random.key(1), 12)[:, None], ep_step=jnp.arange(12)[:, None],
+        density=jnp.zeros((12, 1, 1)), metrics={}, link_mask=None, trunc_value=None,
+        init_carry=R.batched_initial_carry(policy, 1, 1), last_value=jnp.zeros((1, 1)),
+        next_alive=ep["next_alive"], agent_end=ep["agent_end"],
+    )  # fmt: skip
+    value = np.asarray(R.replay(policy, env.action_spec, params, traj, detach_gap=10).value)[:, 0, 0]
+
+    def value_loss(loss_alive):
+        _, m = reinforce_loss(params, policy, env.action_spec, traj, cut="episodes", loss_alive=loss_alive)
+        return float(m["value_loss"])
+
+    # The reference weights step t with the alive mask after it: all 12 steps (step 0 included).
+    assert value_loss("after") == pytest.approx(((value - want) ** 2).sum() / 12, rel=1e-5)
+    before = np.asarray(ep["alive"])[:, 0, 0]
+    assert value_loss("before") == pytest.approx((before * (value - want) ** 2).sum() / 12, rel=1e-5)

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Thesis Table 3.1 (MAGIC, 5 predators on 10x10, train/grid-pp-medium-magic.toml: the reference's
+# whole-episode Monte-Carlo REINFORCE) on one CPU core: SEEDS one at a time, each stopped by
+# --time-budget BUDGET seconds of training wall clock (counted across resumes), then the table.
+#   nohup setsid bash eval/cpu_table_3_1.sh > runs/t31.log 2>&1 < /dev/null &
+#   (RUNS=runs SEEDS="0 1 2" BUDGET=6000 CORE=1 OUT=runs/t31-table_3_1 TABLE=1)
+# Resumable: re-run the same command. A seed whose run directory holds summary.json is done (delete
+# it to give the seed more time with a larger BUDGET); any other seed continues from its latest
+# checkpoint (`--resume` starts fresh where there is none). Each seed logs to $RUNS/t31-s<seed>.log.
+set -u
+cd "$(dirname "$0")/.."
+RUNS=${RUNS:-runs}; SEEDS=${SEEDS:-0 1 2}; BUDGET=${BUDGET:-6000}; CORE=${CORE:-1}
+OUT=${OUT:-$RUNS/t31-table_3_1}; MJ=${MJ:-.venv/bin/magic-mj}; PY=${PY:-.venv/bin/python}
+mkdir -p "$RUNS"
+dirs=()
+for s in $SEEDS; do
+  d="$RUNS/t31-s$s"; dirs+=("$d")
+  if [ -f "$d/summary.json" ]; then echo "$(date -Is) seed $s: done ($d/summary.json)"; continue; fi
+  echo "$(date -Is) seed $s: training in $d (log $d.log)"
+  taskset -c "$CORE" $MJ train --config train/grid-pp-medium-magic.toml --seed "$s" --out "$d" \
+    --time-budget "$BUDGET" --resume --no-progress >> "$d.log" 2>&1 \
+    || { echo "$(date -Is) seed $s: train failed: $(tail -1 "$d.log")"; exit 1; }
+done
+[ "${TABLE:-1}" = 0 ] || taskset -c "$CORE" $PY eval/table_pp.py --runs "${dirs[@]}" --out "$OUT"
+echo "$(date -Is) all seeds done"
