@@ -7,17 +7,27 @@
 # Resumable: re-run the same command. A seed whose run directory holds summary.json is done (delete
 # it to give the seed more time with a larger BUDGET); any other seed continues from its latest
 # checkpoint (`--resume` starts fresh where there is none). Each seed logs to $RUNS/t31-s<seed>.log.
+# REV=<commit> runs every seed on that commit's code (exported once with `git archive` to
+# $RUNS/t31-code-<commit>, first on PYTHONPATH), so seeds started hours apart run the same code
+# whatever happens to the working tree meanwhile.
 set -u
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-runs}; SEEDS=${SEEDS:-0 1 2}; BUDGET=${BUDGET:-6000}; CORE=${CORE:-1}
-OUT=${OUT:-$RUNS/t31-table_3_1}; MJ=${MJ:-.venv/bin/magic-mj}; PY=${PY:-.venv/bin/python}
-mkdir -p "$RUNS"
+OUT=${OUT:-$RUNS/t31-table_3_1}; PY=${PY:-$PWD/.venv/bin/python}; SRC=.
+mkdir -p "$RUNS"; RUNS=$(cd "$RUNS" && pwd); OUT=$(realpath -m "$OUT")
+if [ -n "${REV:-}" ]; then
+  SRC="$RUNS/t31-code-$REV"
+  [ -d "$SRC" ] || { mkdir -p "$SRC.tmp" && git archive "$REV" | tar -x -C "$SRC.tmp" && mv "$SRC.tmp" "$SRC"; } || exit 1
+  export PYTHONPATH="$SRC${PYTHONPATH:+:$PYTHONPATH}"
+fi
+cd "$SRC"  # python -m puts the current directory first on sys.path
+echo "$(date -Is) code: $($PY -c 'import magic_mj; print(magic_mj.__file__)' 2>/dev/null)"
 dirs=()
 for s in $SEEDS; do
   d="$RUNS/t31-s$s"; dirs+=("$d")
   if [ -f "$d/summary.json" ]; then echo "$(date -Is) seed $s: done ($d/summary.json)"; continue; fi
   echo "$(date -Is) seed $s: training in $d (log $d.log)"
-  taskset -c "$CORE" $MJ train --config train/grid-pp-medium-magic.toml --seed "$s" --out "$d" \
+  taskset -c "$CORE" $PY -m magic_mj.cli train --config train/grid-pp-medium-magic.toml --seed "$s" --out "$d" \
     --time-budget "$BUDGET" --resume --no-progress >> "$d.log" 2>&1 \
     || { echo "$(date -Is) seed $s: train failed: $(tail -1 "$d.log")"; exit 1; }
 done
