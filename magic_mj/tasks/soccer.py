@@ -40,18 +40,23 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from magic_mj import controllers, robot
+from magic_mj import controllers, feasibility, robot
 from magic_mj import scene as scene_lib
 from magic_mj.physics import PhysicsState
 from magic_mj.tasks import robot_task
 from magic_mj.tasks.robot_task import RobotTask, RobotTaskConfig
 
 OUTCOMES = ("none", "goal", "possession_lost", "stuck", "own_goal")
-SHAPING_TERMS = ("ball_progress", "ball_proximity", "possession")
+SHAPING_TERMS = ("ball_progress", "ball_proximity", "possession", "collision_penalty", "boundary_penalty")
 """Optional named shaping rewards (off by default, each logged as `reward/<name>`):
 ball_progress: metres the ball moved towards the target goal this decision;
 ball_proximity: metres the nearest attacker closed on the ball this decision;
-possession: 1 while an attacker touches the ball at the end of the decision."""
+possession: 1 while an attacker touches the ball at the end of the decision;
+collision_penalty: minus the fraction of this decision's control steps in which an attacker failed
+the Robotarium's collision check (offset centres within 0.135 m of any robot's);
+boundary_penalty: the same for the boundary check (an attacker's centre outside the arena).
+The penalties read the poses after each control step, the Robotarium's checks the poses before it:
+the same sequence of poses, one step apart."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +128,10 @@ class SoccerRule:
     """[] bool, an attacker touches the ball now."""
     nearest_dist: jax.Array
     """[] float, distance from the nearest attacker to the ball now."""
+    collision_steps: jax.Array
+    """[] int32 control steps of the episode with an attacker in collision."""
+    boundary_steps: jax.Array
+    """[] int32 control steps of the episode with an attacker out of bounds."""
 
 
 class Soccer(RobotTask):
@@ -195,6 +204,8 @@ class Soccer(RobotTask):
             touched=jnp.zeros((), bool),
             attacker_touch=jnp.zeros((), bool),
             nearest_dist=jnp.min(jnp.linalg.norm(att[:, :2] - ball, axis=1)),
+            collision_steps=jnp.zeros((), jnp.int32),
+            boundary_steps=jnp.zeros((), jnp.int32),
         )
 
     def agent_alive(self, rule):
@@ -263,6 +274,8 @@ class Soccer(RobotTask):
         stuck = still >= c.stuck_time
         outcome = jnp.select([goal, own_goal, lost, stuck], [1, 4, 2, 3], 0).astype(jnp.int32)
         hist = jnp.concatenate([ball[None], rule.ball_hist[:-1]], axis=0)
+        collide = jnp.any(feasibility.collision_violations(poses)[self._att])
+        out = jnp.any(feasibility.boundary_violations(poses)[self._att])
         new = SoccerRule(
             ball_hist=hist,
             defender_touch=defender_touch.astype(jnp.int32),
@@ -271,6 +284,8 @@ class Soccer(RobotTask):
             touched=rule.touched | att_touch,
             attacker_touch=att_touch,
             nearest_dist=nearest,
+            collision_steps=rule.collision_steps + collide.astype(jnp.int32),
+            boundary_steps=rule.boundary_steps + out.astype(jnp.int32),
         )
         return new, outcome > 0, goal
 
@@ -279,6 +294,8 @@ class Soccer(RobotTask):
             "ball_progress": after.ball_hist[0, 0] - before.ball_hist[0, 0],
             "ball_proximity": before.nearest_dist - after.nearest_dist,
             "possession": after.attacker_touch.astype(jnp.float32),
+            "collision_penalty": -(after.collision_steps - before.collision_steps).astype(jnp.float32) / self.decision_every,
+            "boundary_penalty": -(after.boundary_steps - before.boundary_steps).astype(jnp.float32) / self.decision_every,
         }
         return {name: scale * terms[name] for name, scale in self.cfg.shaping}
 

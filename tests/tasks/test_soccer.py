@@ -168,3 +168,18 @@ def test_scripted_attackers_and_shaping_terms_are_named():
     assert "reward/ball_progress" in env.metric_names
     with pytest.raises(ValueError, match="unknown shaping term"):
         soccer.Soccer(soccer.SoccerConfig(shaping=(("goals", 1.0),)))
+
+
+def test_collision_penalty_is_the_share_of_colliding_control_steps():
+    env = magic_mj.make("soccer-3v2", shaping=(("collision_penalty", 0.5), ("boundary_penalty", 1.0)))
+    poses, ball = world(ball=(-0.2, -0.8))
+    step = jax.jit(env.step)
+    s = step(env.place(KEY, poses, ball=ball), zeros(env))
+    np.testing.assert_allclose(np.asarray(s.reward[: env.n_attackers]), 0.0, atol=1e-6)
+    # Two attackers placed touching (offset centres 0.12 m apart) collide in every control step.
+    poses = np.array(poses)
+    poses[1] = [-1.0, 0.5 - 0.12, 0.0]
+    s = step(env.place(KEY, poses, ball=ball), zeros(env))
+    np.testing.assert_allclose(np.asarray(s.reward[: env.n_attackers]), -0.5, atol=1e-6)
+    assert float(s.metrics["reward/collision_penalty"]) == pytest.approx(-0.5)
+    assert float(s.metrics["reward/boundary_penalty"]) == 0.0
