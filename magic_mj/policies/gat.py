@@ -16,11 +16,13 @@ receivers and columns j the senders (`adj[i, j] = 1`: j sends to i):
     out[i] = concat_k (average=False) or mean_k (average=True) of sum_j att[i, j, k] h[j, k]; + bias
 
 A row without any incoming edge outputs just the bias. Dropout is 0 in every MAGIC run, so it is
-not implemented.
+not implemented. LeakyReLU's derivative at exactly 0 is torch's (the slope), not JAX's (1): it is
+hit whenever two rows of x are zero (an agent that got no round-1 edge enters round 2 as ELU(0)).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Literal
 
@@ -39,6 +41,19 @@ def _check(self_loop_type: int, masking: str) -> None:
         raise ValueError(f"self_loop_type must be 0 (remove), 1 (force) or 2 (keep), got {self_loop_type!r}")
     if masking not in MASKINGS:
         raise ValueError(f"unknown masking {masking!r}; choose one of {MASKINGS}")
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def leaky_relu(x: jax.Array, negative_slope: float = 0.2) -> jax.Array:
+    """torch.nn.functional.leaky_relu: x for x > 0, else slope * x, with torch's derivative
+    (1 for x > 0, `negative_slope` for x <= 0; `jax.nn.leaky_relu` gives 1 at x == 0)."""
+    return jnp.where(x > 0, x, negative_slope * x)
+
+
+@leaky_relu.defjvp
+def _leaky_relu_jvp(negative_slope, primals, tangents):
+    (x,), (t,) = primals, tangents
+    return leaky_relu(x, negative_slope), jnp.where(x > 0, 1.0, negative_slope).astype(t.dtype) * t
 
 
 def apply_self_loops(adj: jax.Array, self_loop_type: int) -> jax.Array:
@@ -76,7 +91,7 @@ def attention_weights(
     adj = apply_self_loops(adj.astype(h.dtype), self_loop_type)
     coeff_i = jnp.einsum("nho,ho->nh", h, a_i[..., 0])  # receiver term, [N, heads]
     coeff_j = jnp.einsum("nho,ho->nh", h, a_j[..., 0])  # sender term
-    e = jax.nn.leaky_relu(coeff_i[:, None, :] + coeff_j[None, :, :], negative_slope)  # [N, N, heads]
+    e = leaky_relu(coeff_i[:, None, :] + coeff_j[None, :, :], negative_slope)  # [N, N, heads]
     adj3 = adj[:, :, None]
     if masking == "multiply":
         att = jax.nn.softmax(e * adj3, axis=1) * adj3

@@ -108,9 +108,8 @@ class MagicConfig:
     """--message_decoder: m = Linear(m2) (no activation)."""
     comm_init: Literal["uniform", "zeros"] = "uniform"
     """--comm_init: "zeros" zeroes the message encoder/decoder weights (not biases) and the
-    sub-scheduler MLPs' weights and biases. The reference only does this when
-    learn_second_graph is set (`if args.learn_second_graph and args.comm_init == 'zeros'`);
-    any other use is rejected here rather than silently ignored."""
+    sub-scheduler MLPs' weights and biases, as the reference at HEAD (`if args.comm_init ==
+    'zeros'`, since commit 2c0c149 of 2021-05-01; before it, only with learn_second_graph)."""
     comm_blocked: bool = False
     """--comm_mask_zero: communication blocked (messages zeroed, graphs empty)."""
     gumbel_tau: float = 1.0
@@ -140,11 +139,6 @@ class MagicConfig:
         check_choice("deterministic_scheduler", self.deterministic_scheduler, SCHEDULER_EVALS)
         check_choice("variant", self.variant, VARIANTS)
         check_choice("init", self.init, INITS)
-        if self.comm_init == "zeros" and not self.learn_second_graph:
-            raise ValueError(
-                "comm_init='zeros' only takes effect with learn_second_graph=True in the reference "
-                "(magic.py: `if args.learn_second_graph and args.comm_init == 'zeros'`)"
-            )
         if not self.gumbel_tau > 0:
             raise ValueError(f"gumbel_tau must be > 0, got {self.gumbel_tau}")
         if self.uses_scheduler:
@@ -298,7 +292,7 @@ class MagicNet(nn.Module):
         hid, init = cfg.hid_size, cfg.init
         paper = cfg.variant == "paper"
         masking = "paper" if paper else "multiply"
-        zeros = cfg.comm_init == "zeros" and cfg.learn_second_graph
+        zeros = cfg.comm_init == "zeros"
         k_s1, k_s2, k_n0, k_n1 = jax.random.split(key, 4)
 
         x = Linear(hid, init_kind=init, name="obs_encoder")(obs)

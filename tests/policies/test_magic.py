@@ -315,8 +315,14 @@ def test_comm_init_zeros():
         assert np.abs(np.asarray(p[name]["bias"])).max() > 0
     for name in ("sub_scheduler_mlp1", "sub_scheduler_mlp2"):
         assert _norm(p[name]) == 0.0
-    with pytest.raises(ValueError, match="learn_second_graph"):
-        pp_hard(comm_init="zeros")
+    # The reference at HEAD zeroes without learn_second_graph too (`if args.comm_init == 'zeros'`):
+    # pp_hard reuses G1, so only mlp1 exists, and it is zero; the uniform init is not.
+    cfg = small(pp_hard, comm_init="zeros", message_encoder=True)
+    p = jax.device_get(fast_jit(lambda s: policy_of(cfg).init(jax.random.key(s), N))(0))
+    assert "sub_scheduler_mlp2" not in p and _norm(p["sub_scheduler_mlp1"]) == 0.0
+    np.testing.assert_array_equal(p["message_encoder"]["kernel"], 0.0)
+    p = jax.device_get(fast_jit(lambda s: policy_of(small(pp_hard)).init(jax.random.key(s), N))(0))
+    assert _norm(p["sub_scheduler_mlp1"]) > 0
 
 
 def test_bad_configs():
