@@ -7,6 +7,13 @@ for all envs and selected with `where`, as a generic auto-reset wrapper does). T
 env steps/s counts environment transitions; agent steps/s multiplies by the team size.
 
     python eval/bench_grid.py [--envs 8000] [--steps 100] [--tasks grid-pp-medium ...] [--json]
+
+With --recipe it times whole training updates instead (rollout, loss, gradient and optimiser step
+of `magic_mj.learn.train.make_train` for that recipe, what `magic-mj train` runs): `--updates`
+updates compiled into one call as the driver chunks them, the first call (compile + run) apart,
+then the best of `--repeats` calls; env steps are the steps the updates really hold.
+
+    python eval/bench_grid.py --recipe train/grid-pp-medium-magic.toml [--updates 3] [--json]
 """
 
 from __future__ import annotations
@@ -84,6 +91,42 @@ def bench(name: str, n_envs: int, n_steps: int, repeats: int) -> dict:
     }
 
 
+def bench_recipe(path: str, n_updates: int, repeats: int) -> dict:
+    """Training throughput of a recipe (see the module docstring)."""
+    from magic_mj import runs
+    from magic_mj.learn.train import make_train
+
+    recipe = runs.load_recipe(path)
+    env = runs.build_env(recipe)
+    fns = make_train(recipe.train, env, runs.build_policy(recipe, env))
+    state = jax.jit(fns.init)(jax.random.key(recipe.train.seed))
+    chunk = jax.jit(lambda s: jax.lax.scan(lambda c, _: fns.update(c), s, None, length=n_updates))
+    start = time.perf_counter()
+    state, metrics = jax.block_until_ready(chunk(state))
+    first = time.perf_counter() - start
+    best, steps = float("inf"), 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state, metrics = jax.block_until_ready(chunk(state))
+        dt = time.perf_counter() - start
+        if dt < best:
+            best, steps = dt, float(metrics["batch_env_steps"].sum())
+    return {
+        "recipe": path,
+        "task": recipe.task,
+        "method": recipe.method,
+        "num_envs": recipe.train.num_envs,
+        "rollout_len": recipe.train.rollout_len,
+        "cut": recipe.train.cut,
+        "updates_per_call": n_updates,
+        "first_call_s": round(first, 3),
+        "best_call_s": round(best, 4),
+        "env_steps_per_update": round(steps / n_updates),
+        "env_steps_per_s": round(steps / best),
+        "agent_steps_per_s": round(steps / best * env.n_agents),
+    }
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, default=8000, help="environments stepped in lockstep")
@@ -91,11 +134,21 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed calls after the first")
     parser.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS))
     parser.add_argument("--json", action="store_true", help="print one JSON object per task")
+    parser.add_argument(
+        "--recipe", help="time training updates of this recipe TOML instead of bare env steps"
+    )
+    parser.add_argument("--updates", type=int, default=3, help="--recipe: updates per timed call")
     args = parser.parse_args(argv)
     device = jax.devices()[0]
     header = {"backend": jax.default_backend(), "device": device.device_kind, "host": platform.node()}
     if not args.json:
         print(f"backend {header['backend']} ({header['device']}), jax {jax.__version__}")
+    if args.recipe:
+        r = bench_recipe(args.recipe, args.updates, args.repeats)
+        print(json.dumps({**header, **r}) if args.json else
+              f"{r['recipe']}: {r['env_steps_per_s']:,d} env steps/s ({r['env_steps_per_update']:,d} per update, "
+              f"best {r['best_call_s']:.2f} s for {args.updates} updates; first call {r['first_call_s']:.1f} s)")  # fmt: skip
+        return
     for name in args.tasks:
         result = bench(name, args.envs, args.steps, args.repeats)
         if args.json:
