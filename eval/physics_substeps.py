@@ -5,7 +5,8 @@
 For each substep count (planar and wheeled), on the 5-robot soccer scene in C MuJoCo (the same
 model MJX steps), it measures: the top speed reached at full forward command, the turn rate in
 place, the deepest hull-hull penetration when two robots drive head-on at top speed, how far a
-ball shot at 2 m/s into a wall gets past the wall's inner face (tunnelling), and the largest
+ball shot at 2 m/s into a wall gets past the wall's inner face (the deepest of 8 starts a fraction
+of a substep apart, since the depth depends on where a substep boundary falls), and the largest
 robot speed over 2,000 control steps of random held wheel commands (energy blow-up shows as a
 speed far above 0.2 m/s).
 """
@@ -86,14 +87,15 @@ def measure(fidelity: str, substeps: int) -> dict:
         cpu.step(cmd)
         gap = min(gap, float(np.linalg.norm(pose(sc, d, 0)[:2] - pose(sc, d, 1)[:2])))
     penetration = max(0.0, robot.ROBOT_DIAMETER - gap)
-    # Ball shot at the top side wall at 2 m/s.
-    d = poses_qpos(sc, spread, (0.0, 0.7))
-    d.qvel[sc.ball_qvel_adr + 1] = 2.0
-    cpu.data = d
+    # Ball shot at the top side wall at 2 m/s, from 8 starts spread over one substep's travel.
     past = -np.inf
-    for _ in range(30):
-        cpu.step(np.zeros((5, 2)))
-        past = max(past, float(d.qpos[sc.ball_qpos_adr + 1]) + sc.config.params.ball_radius - robot.ARENA_BOUNDS[3])
+    for y0 in 0.7 + np.arange(8) / 8 * 2.0 * sc.model.opt.timestep:
+        d = poses_qpos(sc, spread, (0.0, y0))
+        d.qvel[sc.ball_qvel_adr + 1] = 2.0
+        mujoco.mj_forward(sc.model, d)
+        for _ in range(20 * substeps):
+            mujoco.mj_step(sc.model, d)
+            past = max(past, float(d.qpos[sc.ball_qpos_adr + 1]) + sc.config.params.ball_radius - robot.ARENA_BOUNDS[3])
     # Random held commands: the fastest robot speed seen.
     rng = np.random.default_rng(0)
     d = poses_qpos(sc, spread, (0.3, 0.3))

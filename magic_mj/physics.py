@@ -5,8 +5,11 @@ every other `mjx.Data` field is recomputed by `mjx.step` from these, so a state 
 through `lax.scan`, to store in reset pools and to replay for rendering. One control step of
 `CONTROL_DT` (0.033 s) holds the wheel command for `n_substeps` physics steps.
 
-Wheel commands are wheel angular speeds [rad/s], left then right, one row per robot; the physics
-applies them as given (the Robotarium's clipping lives in `magic_mj.actions`).
+Wheel commands are wheel angular speeds [rad/s], left then right, one row per robot. Both steppers
+clip each wheel to +-`robot.MAX_WHEEL_SPEED` (12.5 rad/s), as the Robotarium's `_threshold` does,
+so a command beyond the motors' limit can never drive the model past its top speed (at +-1000
+rad/s the unclipped servos blew the wheeled model up). The env's action path clips first and reads
+the commanded value for the Robotarium's wheel-limit check (`magic_mj.actions`, `feasibility`).
 """
 
 from __future__ import annotations
@@ -98,11 +101,14 @@ class Physics:
 
     # --- stepping -----------------------------------------------------------------------------
     def ctrl(self, wheel_cmd: jax.Array) -> jax.Array:
-        """Wheel speeds [n_robots, 2] rad/s -> the model's ctrl vector [nu]."""
-        return jnp.zeros(self.mj_model.nu).at[self._drive].set(wheel_cmd.reshape(-1))
+        """Wheel speeds [n_robots, 2] rad/s -> the model's ctrl vector [nu], each wheel clipped to
+        +-MAX_WHEEL_SPEED; a NaN wheel gets 0 (under jit a bad command cannot raise)."""
+        wheels = jnp.nan_to_num(jnp.asarray(wheel_cmd).reshape(-1), nan=0.0)
+        return jnp.zeros(self.mj_model.nu).at[self._drive].set(robot.clip_wheels(wheels))
 
     def step(self, state: PhysicsState, wheel_cmd: jax.Array, model: mjx.Model | None = None) -> PhysicsState:
-        """Advance one control step (n_substeps physics steps) holding `wheel_cmd` [n_robots, 2]."""
+        """Advance one control step (n_substeps physics steps) holding `wheel_cmd` [n_robots, 2]
+        rad/s, clipped per wheel to +-MAX_WHEEL_SPEED (`ctrl`)."""
         model = self.model if model is None else model
         d = self._data.replace(
             qpos=state.qpos, qvel=state.qvel, qacc_warmstart=state.qacc_warmstart, ctrl=self.ctrl(wheel_cmd)
@@ -180,15 +186,12 @@ class Physics:
         return state.qvel[self._ball_v]
 
     def kinetic_energy(self, state: PhysicsState) -> jax.Array:
-        """Kinetic energy [J] of the whole scene, 1/2 qvel' M qvel (for stability checks)."""
+        """Kinetic energy [J] of the whole scene, 1/2 qvel' M(qpos) qvel (for stability checks)."""
         d = self._data.replace(qpos=state.qpos, qvel=state.qvel)
         d = mjx.kinematics(self.model, d)
         d = mjx.com_pos(self.model, d)
         d = mjx.crb(self.model, d)
-        qm = mjx.full_m(self.model, d) if hasattr(mjx, "full_m") else None
-        if qm is None:  # pragma: no cover - older MJX
-            raise RuntimeError("mjx.full_m is unavailable")
-        return 0.5 * state.qvel @ qm @ state.qvel
+        return 0.5 * state.qvel @ mjx.full_m(self.model, d) @ state.qvel
 
 
 class CpuPhysics:
@@ -213,7 +216,12 @@ class CpuPhysics:
         )
 
     def step(self, wheel_cmd: np.ndarray) -> None:
+        """Advance one control step holding `wheel_cmd` [n_robots, 2] rad/s, clipped per wheel to
+        +-MAX_WHEEL_SPEED; a NaN command is refused."""
+        wheels = np.asarray(wheel_cmd, np.float64).reshape(-1)
+        if np.isnan(wheels).any():
+            raise ValueError("wheel command contains NaN")
         self.data.ctrl[:] = 0.0
-        self.data.ctrl[self.scene.drive_actuator.reshape(-1)] = np.asarray(wheel_cmd, np.float64).reshape(-1)
+        self.data.ctrl[self.scene.drive_actuator.reshape(-1)] = robot.clip_wheels(wheels)
         for _ in range(self.n_substeps):
             mujoco.mj_step(self.model, self.data)

@@ -9,10 +9,14 @@ bits so that only useful pairs are ever tested:
 |-----------------|--------|---------|-----|
 | hull - hull     | yes    | yes     | robots bump into each other |
 | hull - ball     | yes    | yes     | robots push the ball |
-| hull - wall     | yes    | yes     | walls keep robots in |
-| ball - wall     | yes    | yes     | walls keep the ball in, goal mouths let it through |
+| hull - robot wall | yes  | yes     | the outer walls, ROBOT_WALL_MARGIN outside the Robotarium boundary, keep robots on the floor |
+| ball - ball wall | yes   | yes     | soccer: the field's sides, goal lines and goal boxes keep the ball in, goal mouths let it through; robots pass them |
 | tyre/caster - floor | -  | yes     | traction and support |
 | ball - floor    | -      | yes     | the ball rolls |
+
+Robots are not stopped at the Robotarium boundary: the Robotarium has no walls there, only its
+boundary check, which must be able to fire (`magic_mj.feasibility`). In the pursuit arena the outer
+walls stop a ball too.
 
 Every collision geom is a sphere, capsule or plane (pairs MJX implements cheaply); hulls, ball
 and walls all sit at the height of the ball's centre so contact normals are horizontal.
@@ -35,7 +39,7 @@ FIDELITIES = ("planar", "wheeled")
 ArenaKind = Literal["soccer", "pursuit"]
 
 # Collision bits: a geom's contype is its own kind, its conaffinity the kinds it collides with.
-ROBOT_BIT, BALL_BIT, WALL_BIT, FLOOR_BIT, WHEEL_BIT = 1, 2, 4, 8, 16
+ROBOT_BIT, BALL_BIT, WALL_BIT, FLOOR_BIT, WHEEL_BIT, BALL_WALL_BIT = 1, 2, 4, 8, 16, 32
 
 TEAM_RGBA = {
     "blue": (0.12, 0.35, 0.95, 1.0),
@@ -46,9 +50,16 @@ BALL_RGBA = (1.0, 0.6, 0.05, 1.0)
 PREY_RGBA = (0.15, 0.75, 0.25, 1.0)
 
 WALL_RADIUS = 0.01
-"""m, radius of the capsule walls (a low border that stops the ball and the robots)."""
+"""m, radius of the capsule walls (robot walls and ball walls)."""
+ROBOT_WALL_MARGIN = 0.08
+"""m from the Robotarium boundary to the inner face of the robot walls. A hull radius (0.055) plus
+0.025: a robot's centre can cross the boundary line by up to 25 mm (4 control steps at top speed),
+so the boundary check fires and is counted, and the walls' outer faces (boundary + 0.1 m) stay on
+the drawn 3.4 x 2.2 m floor; a robot never leaves the floor or drives off into the room."""
 WALL_VISUAL_HEIGHT = 0.05
-"""m, height of the drawn walls (visual only)."""
+"""m, height of the drawn robot walls (visual only)."""
+BALL_WALL_VISUAL_HEIGHT = 0.03
+"""m, height of the drawn ball walls (visual only): low boards up to the capsules' tops."""
 
 DEFAULT_SUBSTEPS = {"planar": 3, "wheeled": 12}
 """Physics substeps per 0.033 s control step, chosen by measurement (docs/physics.md):
@@ -236,10 +247,10 @@ def _add_ball(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     if cfg.fidelity == "planar":
         body.add_joint(name="ball_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0], damping=p.ball_damping)
         body.add_joint(name="ball_y", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0], damping=p.ball_damping)
-        aff = WALL_BIT
+        aff = BALL_WALL_BIT
     else:
         body.add_freejoint(name="ball_root")
-        aff = WALL_BIT | FLOOR_BIT
+        aff = BALL_WALL_BIT | FLOOR_BIT
     # A solid sphere's inertia (only used by the free ball).
     i_ball = 0.4 * p.ball_mass * p.ball_radius**2
     body.explicitinertial = True
@@ -258,57 +269,63 @@ def _add_ball(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     )
 
 
-def _wall(spec, name, p0, p1, z, visual=True):
-    """A capsule wall from p0 to p1 (x, y) at height z plus a drawn box."""
+def _wall(spec, name, p0, p1, z, contype=WALL_BIT, height=WALL_VISUAL_HEIGHT):
+    """A capsule wall from p0 to p1 (x, y) at height z, of collision kind `contype`, plus a drawn
+    box `height` tall."""
     body = spec.worldbody
     body.add_geom(
         name=name,
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,
         fromto=[p0[0], p0[1], z, p1[0], p1[1], z],
         size=[WALL_RADIUS, 0, 0],
-        contype=WALL_BIT,
+        contype=contype,
         conaffinity=0,
         condim=1,
         priority=1,
         group=3,
         rgba=[0, 0, 0, 0],
     )
-    if visual:
-        center = [(p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2, WALL_VISUAL_HEIGHT / 2]
-        half_len = 0.5 * float(np.hypot(p1[0] - p0[0], p1[1] - p0[1])) + WALL_RADIUS
-        angle = float(np.arctan2(p1[1] - p0[1], p1[0] - p0[0]))
-        body.add_geom(
-            name=f"{name}_vis",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=center,
-            size=[half_len, WALL_RADIUS, WALL_VISUAL_HEIGHT / 2],
-            euler=[0, 0, np.degrees(angle)],
-            material="wall",
-            contype=0,
-            conaffinity=0,
-            group=1,
-        )
+    center = [(p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2, height / 2]
+    half_len = 0.5 * float(np.hypot(p1[0] - p0[0], p1[1] - p0[1])) + WALL_RADIUS
+    angle = float(np.arctan2(p1[1] - p0[1], p1[0] - p0[0]))
+    body.add_geom(
+        name=f"{name}_vis",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=center,
+        size=[half_len, WALL_RADIUS, height / 2],
+        euler=[0, 0, np.degrees(angle)],
+        material="wall",
+        contype=0,
+        conaffinity=0,
+        group=1,
+    )
 
 
 def _add_walls(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     x0, x1, y0, y1 = robot.ARENA_BOUNDS
     z = cfg.params.ball_radius
-    # Walls stand just outside the Robotarium boundary so a robot's centre stays inside it.
-    ym, xm = y1 + WALL_RADIUS, x1 + WALL_RADIUS
-    _wall(spec, "wall_top", (x0 - WALL_RADIUS, ym), (x1 + WALL_RADIUS, ym), z)
-    _wall(spec, "wall_bottom", (x0 - WALL_RADIUS, -ym), (x1 + WALL_RADIUS, -ym), z)
+    # Robot walls: ROBOT_WALL_MARGIN outside the boundary (in the pursuit arena they stop a ball too).
+    xo, yo = x1 + ROBOT_WALL_MARGIN + WALL_RADIUS, y1 + ROBOT_WALL_MARGIN + WALL_RADIUS
+    outer = WALL_BIT | (BALL_WALL_BIT if cfg.arena == "pursuit" else 0)
+    _wall(spec, "wall_top", (-xo, yo), (xo, yo), z, outer)
+    _wall(spec, "wall_bottom", (-xo, -yo), (xo, -yo), z, outer)
+    _wall(spec, "wall_left", (-xo, -yo), (-xo, yo), z, outer)
+    _wall(spec, "wall_right", (xo, -yo), (xo, yo), z, outer)
     if cfg.arena == "pursuit":
-        _wall(spec, "wall_left", (-xm, -ym), (-xm, ym), z)
-        _wall(spec, "wall_right", (xm, -ym), (xm, ym), z)
         return
+    # Ball walls (soccer), their inner faces on the boundary: low boards robots drive across.
+    ym, xm = y1 + WALL_RADIUS, x1 + WALL_RADIUS
+    ball_wall = functools.partial(_wall, z=z, contype=BALL_WALL_BIT, height=BALL_WALL_VISUAL_HEIGHT)
+    ball_wall(spec, "field_top", (x0 - WALL_RADIUS, ym), (x1 + WALL_RADIUS, ym))
+    ball_wall(spec, "field_bottom", (x0 - WALL_RADIUS, -ym), (x1 + WALL_RADIUS, -ym))
     gx, gw = cfg.field_half_length, cfg.goal_width / 2
     for sign, side in ((1, "right"), (-1, "left")):
         # Goal line with its mouth, then the goal box out to the Robotarium boundary.
-        _wall(spec, f"line_{side}_top", (sign * gx, gw), (sign * gx, ym), z)
-        _wall(spec, f"line_{side}_bottom", (sign * gx, -gw), (sign * gx, -ym), z)
-        _wall(spec, f"goal_{side}_back", (sign * xm, -gw), (sign * xm, gw), z)
-        _wall(spec, f"goal_{side}_top", (sign * gx, gw), (sign * xm, gw), z)
-        _wall(spec, f"goal_{side}_bottom", (sign * gx, -gw), (sign * xm, -gw), z)
+        ball_wall(spec, f"line_{side}_top", (sign * gx, gw), (sign * gx, ym))
+        ball_wall(spec, f"line_{side}_bottom", (sign * gx, -gw), (sign * gx, -ym))
+        ball_wall(spec, f"goal_{side}_back", (sign * xm, -gw), (sign * xm, gw))
+        ball_wall(spec, f"goal_{side}_top", (sign * gx, gw), (sign * xm, gw))
+        ball_wall(spec, f"goal_{side}_bottom", (sign * gx, -gw), (sign * xm, -gw))
         # The net: a drawn floor patch inside the goal.
         spec.worldbody.add_geom(
             name=f"goal_{side}_area",
@@ -322,11 +339,8 @@ def _add_walls(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         )
 
 
-@functools.lru_cache(maxsize=32)
-def build(cfg: SceneConfig) -> Scene:
-    """Compile the scene for `cfg` (cached: configs are frozen and hashable)."""
-    cfg.validate()
-    spec = _asset_spec("arena.xml")
+def _set_options(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """Solver, integrator and enabled physics of the arena spec; the floor's contacts."""
     opt = spec.option
     opt.timestep = robot.CONTROL_DT / cfg.n_substeps
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -352,6 +366,13 @@ def build(cfg: SceneConfig) -> Scene:
         floor.condim = 3
         floor.friction = [1.0, 0.005, 0.0001]
 
+
+@functools.lru_cache(maxsize=32)
+def build(cfg: SceneConfig) -> Scene:
+    """Compile the scene for `cfg` (cached: configs are frozen and hashable)."""
+    cfg.validate()
+    spec = _asset_spec("arena.xml")
+    _set_options(spec, cfg)
     asset = "robot_planar.xml" if cfg.fidelity == "planar" else "robot_wheeled.xml"
     names = []
     for i in range(cfg.n_robots):
