@@ -37,8 +37,10 @@ BASE_METRICS = (
     *(f"feas/{k}_count" for k in FEASIBILITY_KEYS),
 )
 """Metrics of every robot task. `feas/<check>_steps`: control steps in which a learner robot
-violated the check; `feas/<check>_count`: the Robotarium's own count (per robot per step for
-boundary and collision, per step for the wheel limit)."""
+violated the check; `feas/<check>_count`: the error counts of every robot as the default
+Robotarium release (`feasibility.DEFAULT_PROFILE`, V2.0.0) counts them: control steps with a robot
+outside the boundary, colliding pairs summed over control steps (an isolated pair counts once per
+step), control steps with a wheel command over the limit."""
 
 
 @struct.dataclass
@@ -167,6 +169,7 @@ class RobotTask(Env, abc.ABC):
                 learner_cmd, pending = pending[0], jnp.concatenate([pending[1:], learner_cmd[None]], axis=0)
             wheels = wheels.at[self._learner_robots].set(learner_cmd[self._learner_rows])
             checks = feasibility.check(poses, wheels)
+            counts = feasibility.step_counts(poses, wheels)
             if dr.actuation_noise > 0:
                 noise = dr.actuation_noise * robot.MAX_WHEEL_SPEED * jax.random.normal(k_noise, wheels.shape)
                 wheels = wheels + noise * self._is_learner_robot[:, None]
@@ -184,11 +187,6 @@ class RobotTask(Env, abc.ABC):
             learner_viol = {k2: jnp.any(v & self._is_learner_robot) for k2, v in checks.items()}
             learner_viol["any"] = learner_viol["boundary"] | learner_viol["collision"] | learner_viol["wheel_limit"]
             feas_steps = {k2: feas_steps[k2] + live * learner_viol[k2] for k2 in feas_steps}
-            counts = {
-                "boundary": jnp.sum(checks["boundary"]),
-                "collision": jnp.sum(checks["collision"]),
-                "wheel_limit": jnp.any(checks["wheel_limit"]).astype(jnp.float32),
-            }
             feas_count = {k2: feas_count[k2] + live * counts[k2] for k2 in feas_count}
             success = jnp.where(keep, success, succ_now)
             ended = ended | term_now
