@@ -3,6 +3,7 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -137,3 +138,18 @@ def test_profiles_and_their_errors():
         dataclasses.replace(default, base_length=-0.1)
     with pytest.raises(ValueError, match="trajectory_counts"):
         feasibility.step_counts(jnp.zeros((2, 3)), jnp.zeros((2, 2)), profile=feasibility.get_profile("a36625d-github"))
+
+
+def test_soccer_env_counts_a_robot_past_the_boundary():
+    """The walls let a robot's centre cross the boundary, and the env counts it (before the walls
+    were moved outside the boundary the check could never fire)."""
+    import magic_mj
+
+    env = magic_mj.make("soccer-3v2", kind="continuous")
+    poses = [[1.58, 0.6, 0.0], [-1.0, 0.0, 0.0], [-1.0, -0.5, 0.0], [1.4, 0.0, np.pi / 2], [0.6, -0.6, np.pi]]
+    s = env.place(jax.random.key(0), poses, ball=(-0.5, 0.0))
+    step = jax.jit(env.step)
+    for _ in range(3):
+        s = step(s, jnp.zeros((env.n_agents, 2)).at[0].set(robot.MAX_WHEEL_SPEED))
+    assert float(env.robot_poses(s)[0, 0]) > robot.ARENA_BOUNDS[1]
+    assert float(s.metrics["feas/boundary_steps"]) >= 3 and float(s.metrics["feas/boundary_count"]) >= 3
