@@ -91,6 +91,10 @@ class SoccerConfig(RobotTaskConfig):
     defender_x: tuple[float, float] = (0.7, 1.1)
     defender_y: tuple[float, float] = (-0.4, 0.4)
     keeper_y: tuple[float, float] = (-0.1, 0.1)
+    advance: float = 0.0
+    """m; each episode the attackers, the ball and the field defenders start U(0, advance) further
+    towards the goal (clipped at 0.3 m from its line): a start-position curriculum that puts goals
+    within reach early in training. 0: the fixed spawn ranges above (evaluate with advance=0)."""
     shaping: tuple[tuple[str, float], ...] = ()
     """(term, scale) pairs from SHAPING_TERMS, e.g. (("ball_progress", 1.0),)."""
 
@@ -108,6 +112,8 @@ class SoccerConfig(RobotTaskConfig):
         for name, _ in self.shaping:
             if name not in SHAPING_TERMS:
                 raise ValueError(f"unknown shaping term {name!r}; choose from {SHAPING_TERMS}")
+        if not 0 <= self.advance <= 0.5:
+            raise ValueError(f"advance must be in [0, 0.5] m, got {self.advance}")
         if self.vision_radius is not None and self.vision_radius <= 0:
             raise ValueError(f"vision_radius must be positive or None, got {self.vision_radius}")
 
@@ -168,7 +174,9 @@ class Soccer(RobotTask):
         c = self.cfg
         k1, k2, k3, k4, k5 = jax.random.split(key, 5)
         na, nd = c.n_attackers, c.n_defenders
-        ax = jax.random.uniform(k1, (na,), minval=c.attacker_x[0], maxval=c.attacker_x[1])
+        # fold_in leaves the other draws (and so every advance=0 episode) as they were.
+        shift = jax.random.uniform(jax.random.fold_in(key, 6), (), maxval=c.advance)
+        ax = shift + jax.random.uniform(k1, (na,), minval=c.attacker_x[0], maxval=c.attacker_x[1])
         # Attackers in distinct lateral lanes so that they never spawn on top of each other.
         lanes = jnp.linspace(c.attacker_y[0], c.attacker_y[1], na + 1)
         perm = jax.random.permutation(k2, na)
@@ -188,6 +196,7 @@ class Soccer(RobotTask):
             du = jax.random.uniform(kd2, (nf,), minval=0.2, maxval=0.8)
             dy = dlanes[:-1] + du * (dlanes[1:] - dlanes[:-1])
             dx = jax.random.uniform(kd3, (nf,), minval=c.defender_x[0], maxval=c.defender_x[1])
+            dx = jnp.minimum(dx + shift, self._goal_x - 0.3)
             poses.append(jnp.stack([dx, dy, jnp.full((nf,), jnp.pi)], axis=1))
         poses = jnp.concatenate(poses, axis=0)
         reach = robot.ROBOT_DIAMETER / 2 + c.params.ball_radius + 0.005

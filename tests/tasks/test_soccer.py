@@ -183,3 +183,19 @@ def test_collision_penalty_is_the_share_of_colliding_control_steps():
     np.testing.assert_allclose(np.asarray(s.reward[: env.n_attackers]), -0.5, atol=1e-6)
     assert float(s.metrics["reward/collision_penalty"]) == pytest.approx(-0.5)
     assert float(s.metrics["reward/boundary_penalty"]) == 0.0
+
+
+def test_advance_moves_the_start_towards_the_goal_and_zero_keeps_it():
+    base = soccer.Soccer(soccer.SoccerConfig())
+    adv = soccer.Soccer(soccer.SoccerConfig(advance=0.5))
+    keys = jax.random.split(KEY, 256)
+    p0, b0, _ = jax.vmap(base.sample_world)(keys)
+    p1, b1, _ = jax.vmap(adv.sample_world)(keys)
+    shift = np.asarray(b1[:, 0] - b0[:, 0])
+    assert shift.min() >= 0 and shift.max() <= 0.5 and shift.mean() == pytest.approx(0.25, abs=0.05)
+    np.testing.assert_allclose(np.asarray(p1[:, :3, 0] - p0[:, :3, 0]), np.repeat(shift[:, None], 3, 1), atol=1e-5)
+    # The field defender stays ahead of every attacker, short of the keeper's line.
+    assert np.all(np.asarray(p1[:, 4, 0]) <= base.cfg.field_half_length - 0.3 + 1e-6)
+    assert np.all(np.asarray(p1[:, 4, 0] - p1[:, :3, 0].max(axis=1)) >= 0.19)
+    with pytest.raises(ValueError, match="advance"):
+        soccer.SoccerConfig(advance=0.8).validate()
