@@ -21,7 +21,9 @@ use to drive robots onto the testbed". The constants are V2 `rps/robotarium_abc.
 and `_validate` (lines 177-203); a36625d `rps/robotarium_abc.py` `_validate` (lines 165-220) and
 `rps/robotarium.py` `call_at_scripts_end`; PyPI 0.0.0 `rps/robotarium_abc.py` lines 37-49 and
 `_validate` (lines 156-194), which also never applies its `_threshold` (it returns None and `step`
-does not call it). shared/research/robots.md A.1 and A.4 summarise them.
+does not call it). shared/research/robots.md A.1 and A.4 summarise them. The a36625d and PyPI
+releases call `self._validate()` with a mutable default `errors={}`: the counts of every
+`Robotarium` made in one Python process add up.
 """
 
 from __future__ import annotations

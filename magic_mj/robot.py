@@ -3,6 +3,9 @@
 Every constant carries its unit and its source. "Robotarium" means the Robotarium Python
 simulator at commit a36625d (2024-10-16), `rps/robotarium_abc.py`, which models the GRITSbot X
 (the MATLAB simulator's `ARobotarium.m` has identical values); see shared/research/robots.md A.1.
+The Robotarium's feasibility checks take their constants from the release profiles of
+`magic_mj.feasibility` (the current V2.0.0 release models the GTernal, axle 0.11 m); the
+COLLISION_* values here are the GRITSbot X release's, kept for reference.
 Quantities no Robotarium source publishes (mass, inertia, friction, motor gains) are
 ASSUMPTIONS, marked as such with the reasoning behind the value. They live in
 `PhysicalParams` so that a user (or domain randomization) can change them.
