@@ -1,4 +1,4 @@
-"""Training: typed config, a pure jit-able update (rollout + loss + optimiser), and the host driver.
+"""Training: the typed config and the pure jit-able update (rollout + loss + optimiser).
 
     fns = make_train(config, env, policy)
     state = jax.jit(fns.init)(jax.random.key(config.seed))
@@ -7,32 +7,28 @@
 
     summary = run_training(config, env, policy, "runs/x")    # logs, checkpoints, resume
 
+The host side (`run_training`: checkpoints, resume, callbacks) lives in `magic_mj.learn.driver`
+and the run directory's logs and plots in `magic_mj.learn.logger`; both are re-exported here.
+
 One update = refresh the reset pool, roll out `rollout_len` steps of `num_envs` envs (with
 cut="episodes": fresh episodes in every env, each run whole until the env has >= rollout_len steps,
 the reference's batching), then one REINFORCE step (the thesis's algorithm) or PPO epochs over the
-batch. Everything inside is pure
-JAX, so the driver jit-compiles `updates_per_chunk` updates as a single `lax.scan`.
+batch. Everything inside is pure JAX, so the driver jit-compiles `updates_per_chunk` updates as a
+single `lax.scan`.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import math
-import os
-import pathlib
-import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from flax import struct
 
-from magic_mj.learn import checkpoint as ckpt_lib
 from magic_mj.learn.ppo import PPOConfig, ppo_update
 from magic_mj.learn.reinforce import reinforce_update
 from magic_mj.learn.rollout import (
@@ -359,297 +355,17 @@ def make_train(
     return TrainFns(init=init, update=update, train=train)
 
 
-# ---------------------------------------------------------------------------------------------
-# Host-side driver
+_REEXPORTS = {
+    "run_training": "driver", "place_on_devices": "driver", "run_meta": "driver", "describe": "driver",
+    "Callback": "driver", "RunLogger": "logger",
+}  # fmt: skip
 
 
-def _jsonable_fields(obj: Any) -> dict[str, Any]:
-    """Public JSON-able attributes of an env or policy (dataclass fields or instance vars)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        items = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
-    else:
-        items = {k: v for k, v in vars(obj).items() if not k.startswith("_")}
-    out = {}
-    for k, v in items.items():
-        if dataclasses.is_dataclass(v) and not isinstance(v, type):
-            v = dataclasses.asdict(v)
-        try:
-            ckpt_lib.dumps(v)
-        except TypeError:
-            continue  # models, arrays, callables: not part of the description
-        out[k] = ckpt_lib.json_ready(v)
-    return out
+def __getattr__(name: str) -> Any:
+    """The driver's and logger's public names, importable from here as before the split (lazily:
+    both import this module)."""
+    if name in _REEXPORTS:
+        import importlib
 
-
-def describe(obj: Any) -> dict[str, Any]:
-    """{"name", "class" (module.qualname), "fields"} of an env or policy, stored in checkpoints so
-    evaluation can rebuild it and resume can check it is the same."""
-    cls = type(obj)
-    return {"name": getattr(obj, "name", cls.__name__), "class": f"{cls.__module__}.{cls.__qualname__}",
-            "fields": _jsonable_fields(obj)}  # fmt: skip
-
-
-def run_meta(config: TrainConfig, env: Env, policy: Policy) -> dict[str, Any]:
-    return {"config": config_to_dict(config), "env": describe(env), "policy": describe(policy)}
-
-
-_BOOKKEEPING = ("update", "env_steps", "time_s")
-
-Callback = Callable[[int, dict[str, float]], Any]
-"""(update number, logged row) -> anything; returning True stops the run after a checkpoint."""
-
-_CURVES = (
-    ("success", ("success",)),
-    ("steps taken", ("steps_taken",)),
-    ("episode return", ("return",)),
-    ("graph density", ("density_r",)),
-    ("gate openness", ("gate",)),
-    ("entropy", ("entropy",)),
-    ("losses", ("action_loss", "value_loss")),
-    ("env steps/s", ("env_sps",)),
-)
-
-
-class RunLogger:
-    """CSV + TensorBoard + JSON summary + learning-curve PNG for one run directory."""
-
-    def __init__(self, out_dir: pathlib.Path, start_update: int, steps_per_update: int,
-                 start_env_steps: int | None = None):  # fmt: skip
-        from tensorboardX import SummaryWriter
-
-        self.out_dir = out_dir
-        self.csv_path = out_dir / "metrics.csv"
-        self.rows: list[dict[str, float]] = []
-        if start_update > 0 and self.csv_path.exists():
-            # Rows logged after the checkpoint we resume from are recomputed; drop them.
-            with open(self.csv_path, newline="") as f:
-                self.rows = [
-                    {k: float(v) for k, v in r.items()}
-                    for r in csv.DictReader(f)
-                    if float(r["update"]) <= start_update
-                ]
-        self.columns: list[str] | None = list(self.rows[0]) if self.rows else None
-        if self.columns is not None:
-            self._rewrite_csv()
-        else:
-            self.csv_path.unlink(missing_ok=True)
-        if start_env_steps is None:
-            start_env_steps = start_update * steps_per_update
-        purge = start_env_steps + 1 if start_update > 0 else None
-        self.tb = SummaryWriter(str(out_dir / "tb"), purge_step=purge)
-
-    def _rewrite_csv(self) -> None:
-        tmp = self.csv_path.with_name(".metrics.csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self.columns)
-            w.writeheader()
-            w.writerows(self.rows)
-        os.replace(tmp, self.csv_path)
-
-    def log(self, row: dict[str, float]) -> None:
-        if self.columns is None:
-            self.columns = list(row)
-            with open(self.csv_path, "w", newline="") as f:
-                csv.DictWriter(f, fieldnames=self.columns).writeheader()
-        self.rows.append(row)
-        with open(self.csv_path, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore").writerow(row)
-        step = int(row["env_steps"])
-        for k, v in row.items():
-            if k not in ("update", "env_steps") and math.isfinite(v):
-                self.tb.add_scalar(f"train/{k}", v, global_step=step)
-
-    def flush(self) -> None:
-        self.tb.flush()
-
-    def plot(self) -> pathlib.Path | None:
-        """Learning curves against env steps (matplotlib's object API: no global pyplot state)."""
-        if not self.rows:
-            return None
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
-        x = np.array([r["env_steps"] for r in self.rows])
-        fig = Figure(figsize=(16, 7), layout="constrained")
-        FigureCanvasAgg(fig)
-        axes = fig.subplots(2, 4).ravel()
-        for ax, (title, prefixes) in zip(axes, _CURVES, strict=True):
-            for col in self.columns or ():
-                if any(col == p or (p.endswith("_r") and col.startswith(p)) for p in prefixes):
-                    ax.plot(x, [r[col] for r in self.rows], label=col)
-            ax.set_title(title)
-            ax.set_xlabel("env steps")
-            if len(ax.lines) > 1:
-                ax.legend(fontsize="small")
-        path = self.out_dir / "learning_curves.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=80)
-        ckpt_lib.atomic_write_bytes(path, buf.getvalue())
-        return path
-
-    def close(self) -> None:
-        self.tb.close()
-
-
-def _row(update: int, env_steps: float, metrics: dict[str, np.ndarray], i: int, dt_per_update: float,
-         elapsed: float) -> dict[str, float]:  # fmt: skip
-    """The logged row of update `update` (the i-th of a chunk); env_steps counts the real steps so far."""
-    row = {"update": float(update), "env_steps": float(env_steps), "time_s": elapsed}
-    row["env_sps"] = float(metrics["batch_env_steps"][i]) / dt_per_update
-    row["agent_sps"] = float(metrics["agent_steps"][i]) / dt_per_update
-    for k, v in metrics.items():
-        if k == "density":
-            for r in range(v.shape[-1]):
-                row[f"density_r{r}"] = float(v[i, r])
-        elif k not in ("agent_steps", "batch_env_steps"):
-            row[k] = float(v[i])
-    return row
-
-
-def _nanmean(values: Sequence[float]) -> float | None:
-    """Mean of the finite values; None (JSON null) when there are none."""
-    finite = [v for v in values if math.isfinite(v)]
-    return sum(finite) / len(finite) if finite else None
-
-
-def _fmt(v: float) -> str:
-    return "nan" if not math.isfinite(v) else f"{v:.3g}"
-
-
-def run_training(
-    config: TrainConfig,
-    env: Env,
-    policy: Policy,
-    out_dir: str | os.PathLike,
-    *,
-    resume: bool = False,
-    progress: bool = True,
-    callbacks: Sequence[Callback] = (),
-    link_mask_fn: LinkMaskFn | None = None,
-) -> dict[str, Any]:
-    """Train with logging and checkpoints in `out_dir`; returns the JSON summary (also written).
-
-    Writes out_dir/{metrics.csv, tb/, summary.json, learning_curves.png, config.json,
-    checkpoints/<update>/}. resume=True continues from the latest checkpoint (bit-identical to an
-    uninterrupted run with the same config); it starts fresh if there is none. Without resume an
-    out_dir that already holds checkpoints is refused rather than overwritten.
-
-    Raises OutputDirError (not writable / holds another run), ConfigMismatchError (resuming a
-    checkpoint of another config, env or policy), CorruptCheckpointError.
-    """
-    out = ckpt_lib.ensure_writable_dir(out_dir)
-    fns = make_train(config, env, policy, link_mask_fn=link_mask_fn)
-    meta = run_meta(config, env, policy)
-    ckpt = ckpt_lib.Checkpointer(out / "checkpoints", max_to_keep=config.keep_checkpoints)
-    try:
-        latest = ckpt.latest_step()
-        if latest is not None and not resume:
-            raise ckpt_lib.OutputDirError(
-                f"{str(out)!r} already holds checkpoints (latest update {latest}); pass resume=True to "
-                "continue that run or choose another output directory"
-            )
-        if latest is not None:
-            saved = ckpt.read_meta(latest)
-            ckpt_lib.check_meta(saved, meta, ignore=RESUMABLE_FIELDS)
-            state, _ = ckpt.restore(jax.eval_shape(fns.init, jax.random.key(config.seed)), latest)
-            start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
-        else:
-            state = jax.jit(fns.init)(jax.random.key(config.seed))
-            start = (0, 0)
-        state = place_on_devices(config, state)
-        ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
-        return _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks)
-    finally:
-        ckpt.close()
-
-
-def place_on_devices(config: TrainConfig, state: TrainState) -> TrainState:
-    """Shard the env batch over `config.num_devices` devices (no-op on one device)."""
-    n = config.num_devices or jax.device_count()
-    if n <= 1:
-        return state
-    from magic_mj.learn import distributed
-
-    if n > jax.device_count():
-        raise ValueError(f"num_devices={n} but only {jax.device_count()} devices are visible")
-    mesh = distributed.make_mesh(jax.devices()[:n])
-    return distributed.shard_train_state(state, mesh, (config.num_envs, config.pool_size))
-
-
-def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
-    from tqdm.auto import tqdm
-
-    start, start_steps = start_at
-    logger = RunLogger(out, start, config.steps_per_update, start_env_steps=start_steps)
-    total = config.num_updates
-    chunk_fns: dict[int, Any] = {}
-    compile_s = 0.0
-
-    def chunk(n):
-        nonlocal compile_s
-        if n not in chunk_fns:
-            t0 = time.perf_counter()
-            scan = jax.jit(lambda s: jax.lax.scan(lambda c, _: fns.update(c), s, None, length=n))
-            chunk_fns[n] = scan.lower(state).compile()
-            compile_s += time.perf_counter() - t0
-        return chunk_fns[n]
-
-    def save(u, st):
-        ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": steps})
-
-    bar = tqdm(total=total, initial=start, unit="upd", disable=not progress, dynamic_ncols=True)
-    u, steps, train_s, stop = start, start_steps, 0.0, False
-    # Wall time continues from the run we resume.
-    t_start = time.perf_counter() - (logger.rows[-1]["time_s"] if logger.rows else 0.0)
-    try:
-        while u < total and not stop:
-            next_ckpt = (u // config.checkpoint_every + 1) * config.checkpoint_every
-            n = min(config.updates_per_chunk, next_ckpt - u, total - u)
-            fn = chunk(n)
-            t0 = time.perf_counter()
-            state, metrics = fn(state)
-            metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t0
-            train_s += dt
-            for i in range(n):
-                steps += int(metrics["batch_env_steps"][i])
-                row = _row(u + i + 1, steps, metrics, i, dt / n, time.perf_counter() - t_start)
-                if (u + i + 1) % config.log_every == 0 or u + i + 1 == total:
-                    logger.log(row)
-                for cb in callbacks:
-                    stop = (cb(u + i + 1, row) is True) or stop
-            u += n
-            bar.update(n)
-            bar.set_postfix_str(
-                f"success {_fmt(row['success']) if 'success' in row else '-'} "
-                f"steps {_fmt(row.get('steps_taken', math.nan))} return {_fmt(row.get('return', math.nan))} "
-                f"{row['env_sps']:.0f} env-steps/s"
-            )
-            if u % config.checkpoint_every == 0 or u == total or stop:
-                save(u, state)
-                logger.flush()
-                logger.plot()
-    finally:
-        bar.close()
-        logger.close()
-
-    last = logger.rows[-10:]
-    summary = {
-        **meta,
-        "updates": u,
-        "env_steps": steps,
-        "resumed_from": start or None,
-        "stopped_early": stop,
-        "compile_s": compile_s,
-        "train_s": train_s,
-        "env_sps": (steps - start_steps) / train_s if train_s > 0 else math.nan,
-        "final": {k: _nanmean([r[k] for r in last]) for k in (logger.columns or ()) if k not in _BOOKKEEPING},
-        "files": {
-            "csv": "metrics.csv",
-            "tensorboard": "tb",
-            "curves": "learning_curves.png",
-            "checkpoints": "checkpoints",
-        },
-    }
-    ckpt_lib.atomic_write_text(out / "summary.json", ckpt_lib.dumps(summary))
-    return summary
+        return getattr(importlib.import_module(f"magic_mj.learn.{_REEXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

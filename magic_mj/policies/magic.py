@@ -279,6 +279,14 @@ def sub_scheduler(
     return y[..., 1] * pair_mask
 
 
+def _gat(cfg: MagicConfig, features: int, name: str, **kw) -> GraphAttention:
+    """A GAT layer of this config (slope, masking of the variant, init); kw: heads and self-loop
+    rule, average, normalize of the layer."""
+    masking = "paper" if cfg.variant == "paper" else "multiply"
+    return GraphAttention(features, negative_slope=cfg.negative_slope, masking=masking, init_kind=cfg.init, name=name,
+                          **kw)  # fmt: skip
+
+
 class MagicNet(nn.Module):
     """The MAGIC network for one environment (see the module docstring)."""
 
@@ -291,7 +299,6 @@ class MagicNet(nn.Module):
         cfg = self.cfg
         hid, init = cfg.hid_size, cfg.init
         paper = cfg.variant == "paper"
-        masking = "paper" if paper else "multiply"
         zeros = cfg.comm_init == "zeros"
         k_s1, k_s2, k_n0, k_n1 = jax.random.split(key, 4)
 
@@ -327,17 +334,8 @@ class MagicNet(nn.Module):
             # The Scheduler's input, computed once and shared by both sub-schedulers.
             if not encoded:
                 if cfg.use_gat_encoder:
-                    e = GraphAttention(
-                        cfg.gat_encoder_out_size,
-                        num_heads=cfg.ge_num_heads,
-                        self_loop_type=1,
-                        average=True,
-                        normalize=cfg.gat_encoder_normalize,
-                        negative_slope=cfg.negative_slope,
-                        masking=masking,
-                        init_kind=init,
-                        name="gat_encoder",
-                    )(comm_ori, pair)
+                    e = _gat(cfg, cfg.gat_encoder_out_size, "gat_encoder", num_heads=cfg.ge_num_heads,
+                             self_loop_type=1, average=True, normalize=cfg.gat_encoder_normalize)(comm_ori, pair)  # fmt: skip
                     encoded.append(nn.elu(e) if paper else e)  # Eq. 3.6 has the ELU, the code not
                 else:
                     encoded.append(comm_ori)
@@ -349,17 +347,8 @@ class MagicNet(nn.Module):
         else:
             adj1 = pair
 
-        comm = GraphAttention(
-            cfg.gat_hid_size,
-            num_heads=cfg.gat_num_heads,
-            self_loop_type=cfg.self_loop_type1,
-            average=False,
-            normalize=cfg.first_gat_normalize,
-            negative_slope=cfg.negative_slope,
-            masking=masking,
-            init_kind=init,
-            name="sub_processor1",
-        )(comm, adj1)
+        comm = _gat(cfg, cfg.gat_hid_size, "sub_processor1", num_heads=cfg.gat_num_heads,
+                    self_loop_type=cfg.self_loop_type1, average=False, normalize=cfg.first_gat_normalize)(comm, adj1)  # fmt: skip
         comm = nn.elu(comm)
         comm = noisy(comm, k_n1, message_noise, mask)
 
@@ -371,17 +360,8 @@ class MagicNet(nn.Module):
         else:
             adj2 = pair
 
-        comm = GraphAttention(
-            hid,
-            num_heads=cfg.gat_num_heads_out,
-            self_loop_type=cfg.self_loop_type2,
-            average=True,
-            normalize=cfg.second_gat_normalize,
-            negative_slope=cfg.negative_slope,
-            masking=masking,
-            init_kind=init,
-            name="sub_processor2",
-        )(comm, adj2)
+        comm = _gat(cfg, hid, "sub_processor2", num_heads=cfg.gat_num_heads_out, self_loop_type=cfg.self_loop_type2,
+                    average=True, normalize=cfg.second_gat_normalize)(comm, adj2)  # fmt: skip
         if paper:
             comm = nn.elu(comm)  # Eq. 3.9
         comm = comm * recv[:, None]  # messages to dead (or unlinked) agents are zero

@@ -1,0 +1,232 @@
+"""The host-side training driver: run directory, checkpoints and bit-identical resume, chunks
+of compiled updates, callbacks, the JSON summary. The pure update is `magic_mj.learn.train`.
+
+    summary = run_training(config, env, policy, "runs/x", resume=True)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from magic_mj.learn import checkpoint as ckpt_lib
+from magic_mj.learn.logger import RunLogger
+from magic_mj.learn.rollout import LinkMaskFn
+from magic_mj.learn.train import RESUMABLE_FIELDS, TrainConfig, TrainState, config_to_dict, make_train
+from magic_mj.policies.base import Policy
+from magic_mj.tasks.base import Env
+
+
+def _jsonable_fields(obj: Any) -> dict[str, Any]:
+    """Public JSON-able attributes of an env or policy (dataclass fields or instance vars)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        items = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    else:
+        items = {k: v for k, v in vars(obj).items() if not k.startswith("_")}
+    out = {}
+    for k, v in items.items():
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            v = dataclasses.asdict(v)
+        try:
+            ckpt_lib.dumps(v)
+        except TypeError:
+            continue  # models, arrays, callables: not part of the description
+        out[k] = ckpt_lib.json_ready(v)
+    return out
+
+
+def describe(obj: Any) -> dict[str, Any]:
+    """{"name", "class" (module.qualname), "fields"} of an env or policy, stored in checkpoints so
+    evaluation can rebuild it and resume can check it is the same."""
+    cls = type(obj)
+    return {"name": getattr(obj, "name", cls.__name__), "class": f"{cls.__module__}.{cls.__qualname__}",
+            "fields": _jsonable_fields(obj)}  # fmt: skip
+
+
+def run_meta(config: TrainConfig, env: Env, policy: Policy) -> dict[str, Any]:
+    return {"config": config_to_dict(config), "env": describe(env), "policy": describe(policy)}
+
+
+_BOOKKEEPING = ("update", "env_steps", "time_s")
+
+Callback = Callable[[int, dict[str, float]], Any]
+"""(update number, logged row) -> anything; returning True stops the run after a checkpoint."""
+
+
+def _row(update: int, env_steps: float, metrics: dict[str, np.ndarray], i: int, dt_per_update: float,
+         elapsed: float) -> dict[str, float]:  # fmt: skip
+    """The logged row of update `update` (the i-th of a chunk); env_steps counts the real steps so far."""
+    row = {"update": float(update), "env_steps": float(env_steps), "time_s": elapsed}
+    row["env_sps"] = float(metrics["batch_env_steps"][i]) / dt_per_update
+    row["agent_sps"] = float(metrics["agent_steps"][i]) / dt_per_update
+    for k, v in metrics.items():
+        if k == "density":
+            for r in range(v.shape[-1]):
+                row[f"density_r{r}"] = float(v[i, r])
+        elif k not in ("agent_steps", "batch_env_steps"):
+            row[k] = float(v[i])
+    return row
+
+
+def _nanmean(values: Sequence[float]) -> float | None:
+    """Mean of the finite values; None (JSON null) when there are none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return sum(finite) / len(finite) if finite else None
+
+
+def _fmt(v: float) -> str:
+    return "nan" if not math.isfinite(v) else f"{v:.3g}"
+
+
+def run_training(
+    config: TrainConfig,
+    env: Env,
+    policy: Policy,
+    out_dir: str | os.PathLike,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    callbacks: Sequence[Callback] = (),
+    link_mask_fn: LinkMaskFn | None = None,
+) -> dict[str, Any]:
+    """Train with logging and checkpoints in `out_dir`; returns the JSON summary (also written).
+
+    Writes out_dir/{metrics.csv, tb/, summary.json, learning_curves.png, config.json,
+    checkpoints/<update>/}. resume=True continues from the latest checkpoint (bit-identical to an
+    uninterrupted run with the same config); it starts fresh if there is none. Without resume an
+    out_dir that already holds checkpoints is refused rather than overwritten.
+
+    Raises OutputDirError (not writable / holds another run), ConfigMismatchError (resuming a
+    checkpoint of another config, env or policy), CorruptCheckpointError.
+    """
+    out = ckpt_lib.ensure_writable_dir(out_dir)
+    fns = make_train(config, env, policy, link_mask_fn=link_mask_fn)
+    meta = run_meta(config, env, policy)
+    ckpt = ckpt_lib.Checkpointer(out / "checkpoints", max_to_keep=config.keep_checkpoints)
+    try:
+        latest = ckpt.latest_step()
+        if latest is not None and not resume:
+            raise ckpt_lib.OutputDirError(
+                f"{str(out)!r} already holds checkpoints (latest update {latest}); pass resume=True to "
+                "continue that run or choose another output directory"
+            )
+        if latest is not None:
+            saved = ckpt.read_meta(latest)
+            ckpt_lib.check_meta(saved, meta, ignore=RESUMABLE_FIELDS)
+            state, _ = ckpt.restore(jax.eval_shape(fns.init, jax.random.key(config.seed)), latest)
+            start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
+        else:
+            state = jax.jit(fns.init)(jax.random.key(config.seed))
+            start = (0, 0)
+        state = place_on_devices(config, state)
+        ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
+        return _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks)
+    finally:
+        ckpt.close()
+
+
+def place_on_devices(config: TrainConfig, state: TrainState) -> TrainState:
+    """Shard the env batch over `config.num_devices` devices (no-op on one device)."""
+    n = config.num_devices or jax.device_count()
+    if n <= 1:
+        return state
+    from magic_mj.learn import distributed
+
+    if n > jax.device_count():
+        raise ValueError(f"num_devices={n} but only {jax.device_count()} devices are visible")
+    mesh = distributed.make_mesh(jax.devices()[:n])
+    return distributed.shard_train_state(state, mesh, (config.num_envs, config.pool_size))
+
+
+def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
+    """Chunks of compiled updates until done or a callback stops it; checkpoints every
+    `checkpoint_every` updates, at the end and on a stop. start_at = (update, env steps) resumed."""
+    from tqdm.auto import tqdm
+
+    start, start_steps = start_at
+    logger = RunLogger(out, start, config.steps_per_update, start_env_steps=start_steps)
+    total = config.num_updates
+    chunk_fns: dict[int, Any] = {}
+    compile_s = 0.0
+
+    def chunk(n):
+        nonlocal compile_s
+        if n not in chunk_fns:
+            t0 = time.perf_counter()
+            scan = jax.jit(lambda s: jax.lax.scan(lambda c, _: fns.update(c), s, None, length=n))
+            chunk_fns[n] = scan.lower(state).compile()
+            compile_s += time.perf_counter() - t0
+        return chunk_fns[n]
+
+    def save(u, st):
+        ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": steps})
+
+    bar = tqdm(total=total, initial=start, unit="upd", disable=not progress, dynamic_ncols=True)
+    u, steps, train_s, stop = start, start_steps, 0.0, False
+    # Wall time continues from the run we resume.
+    t_start = time.perf_counter() - (logger.rows[-1]["time_s"] if logger.rows else 0.0)
+    try:
+        while u < total and not stop:
+            next_ckpt = (u // config.checkpoint_every + 1) * config.checkpoint_every
+            n = min(config.updates_per_chunk, next_ckpt - u, total - u)
+            fn = chunk(n)
+            t0 = time.perf_counter()
+            state, metrics = fn(state)
+            metrics = jax.device_get(metrics)
+            dt = time.perf_counter() - t0
+            train_s += dt
+            for i in range(n):
+                steps += int(metrics["batch_env_steps"][i])
+                row = _row(u + i + 1, steps, metrics, i, dt / n, time.perf_counter() - t_start)
+                if (u + i + 1) % config.log_every == 0 or u + i + 1 == total:
+                    logger.log(row)
+                for cb in callbacks:
+                    stop = (cb(u + i + 1, row) is True) or stop
+            u += n
+            bar.update(n)
+            bar.set_postfix_str(
+                f"success {_fmt(row['success']) if 'success' in row else '-'} "
+                f"steps {_fmt(row.get('steps_taken', math.nan))} return {_fmt(row.get('return', math.nan))} "
+                f"{row['env_sps']:.0f} env-steps/s"
+            )
+            if u % config.checkpoint_every == 0 or u == total or stop:
+                save(u, state)
+                logger.flush()
+                logger.plot()
+    finally:
+        bar.close()
+        logger.close()
+
+    summary = _summary(meta, logger, u, steps, start, start_steps, stop, compile_s, train_s)
+    ckpt_lib.atomic_write_text(out / "summary.json", ckpt_lib.dumps(summary))
+    return summary
+
+
+def _summary(meta, logger, updates, steps, start, start_steps, stop, compile_s, train_s) -> dict[str, Any]:
+    """summary.json: the run's description, counts and timings, and `final`, the mean of the last
+    10 logged rows of every metric."""
+    last = logger.rows[-10:]
+    return {
+        **meta,
+        "updates": updates,
+        "env_steps": steps,
+        "resumed_from": start or None,
+        "stopped_early": stop,
+        "compile_s": compile_s,
+        "train_s": train_s,
+        "env_sps": (steps - start_steps) / train_s if train_s > 0 else math.nan,
+        "final": {k: _nanmean([r[k] for r in last]) for k in (logger.columns or ()) if k not in _BOOKKEEPING},
+        "files": {
+            "csv": "metrics.csv",
+            "tensorboard": "tb",
+            "curves": "learning_curves.png",
+            "checkpoints": "checkpoints",
+        },
+    }
