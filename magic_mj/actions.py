@@ -10,6 +10,10 @@ Two action kinds, one path:
 Either way the command is held for `decision_every` control steps, the Robotarium's actuator check
 reads it before clipping, and the Robotarium's per-wheel clipping (`robot.clip_wheels`) produces
 what the motors get.
+
+An action that cannot be carried out (a NaN or infinite wheel speed, a primitive index outside
+[0, n_primitives)) becomes the declared safe command, `SAFE_ACTION` ("stop": both wheels at 0),
+and is counted: `wheel_commands` returns the per-agent invalid flags, the same under jit as eagerly.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magic_mj import robot, spaces
+from magic_mj import config, robot, spaces
 
 # Wheel primitives as fractions of the wheel limit (left, right): forward, two arcs each way,
 # turning in place both ways, reverse, stop. Arcs keep the outer wheel at full speed.
@@ -40,6 +44,9 @@ PRIMITIVES = {
 at half speed (1.9 rad/s, so a 0.1 s decision turns 11 degrees); 'arc_*' turn with a radius of
 0.16 m, 'sharp_*' pivot about one wheel."""
 
+SAFE_ACTION = "stop"
+"""What an invalid action becomes: the primitive whose wheel speeds are (0, 0)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class ActionConfig:
@@ -51,6 +58,10 @@ class ActionConfig:
     """Names from PRIMITIVES, in action-index order (discrete kind)."""
     command_limit: float = 1.2 * robot.MAX_WHEEL_SPEED
     """rad/s, bound of the continuous action space (above the wheel limit on purpose)."""
+
+    def __post_init__(self) -> None:
+        config.check_fields(self)
+        self.validate()
 
     def validate(self) -> None:
         if self.kind not in ("continuous", "discrete"):
@@ -75,8 +86,23 @@ class ActionConfig:
         return np.array([PRIMITIVES[p] for p in self.primitives], np.float32) * robot.MAX_WHEEL_SPEED
 
 
-def to_wheel_commands(cfg: ActionConfig, action: jax.Array) -> jax.Array:
-    """Policy action [n_agents, *spec.shape] -> commanded wheel speeds [n_agents, 2] rad/s (pre-clip)."""
+def wheel_commands(cfg: ActionConfig, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Policy action [n_agents, *spec.shape] -> (commanded wheel speeds [n_agents, 2] rad/s,
+    pre-clip; invalid [n_agents] bool). Invalid actions (NaN/inf speeds, indices out of range)
+    command `SAFE_ACTION`, whatever their value, under jit and eagerly alike."""
+    safe = jnp.asarray(PRIMITIVES[SAFE_ACTION], jnp.float32) * robot.MAX_WHEEL_SPEED
     if cfg.kind == "discrete":
-        return jnp.asarray(cfg.primitive_table())[action]
-    return action.astype(jnp.float32)
+        table = jnp.asarray(cfg.primitive_table())
+        index = jnp.asarray(action)
+        invalid = (index < 0) | (index >= table.shape[0])
+        cmd = table[jnp.clip(index, 0, table.shape[0] - 1)]
+    else:
+        cmd = jnp.asarray(action).astype(jnp.float32)
+        invalid = ~jnp.all(jnp.isfinite(cmd), axis=-1)
+    return jnp.where(invalid[:, None], safe, cmd), invalid
+
+
+def to_wheel_commands(cfg: ActionConfig, action: jax.Array) -> jax.Array:
+    """Policy action [n_agents, *spec.shape] -> commanded wheel speeds [n_agents, 2] rad/s (pre-clip;
+    invalid actions give `SAFE_ACTION`, see `wheel_commands`)."""
+    return wheel_commands(cfg, action)[0]

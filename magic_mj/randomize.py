@@ -30,6 +30,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from magic_mj import config
+
 DYNAMICS = (
     "dr_mass",
     "dr_friction",
@@ -69,6 +71,10 @@ class DomainRandomization:
     enabled: bool = False
     """Run the randomized code path even when every level is 0 (for equivalence tests)."""
 
+    def __post_init__(self) -> None:
+        config.check_fields(self)
+        self.validate()
+
     def validate(self) -> None:
         for name in DYNAMICS:
             level = getattr(self, name)
@@ -89,9 +95,6 @@ class DomainRandomization:
     def dynamics_active(self) -> bool:
         return self.enabled or any(getattr(self, n) > 0 for n in DYNAMICS)
 
-    @property
-    def active(self) -> bool:
-        return self.dynamics_active or self.actuation_noise > 0 or self.obs_noise > 0 or self.latency > 0
 
 
 def resolve(name: str) -> str:
@@ -105,9 +108,7 @@ def resolve(name: str) -> str:
 def with_level(dr: DomainRandomization, name: str, level: float) -> DomainRandomization:
     field = resolve(name)
     value = int(round(level)) if field == "latency" else float(level)
-    out = dataclasses.replace(dr, **{field: value})
-    out.validate()
-    return out
+    return dataclasses.replace(dr, **{field: value})
 
 
 def sample_scales(dr: DomainRandomization, key: jax.Array, n_robots: int) -> dict[str, jax.Array]:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import magic_mj
-from magic_mj import actors, randomize, spaces
+from magic_mj import acting as actors
+from magic_mj import randomize, spaces
 from magic_mj.policies import make_policy
 
 KEY = jax.random.key(3)
@@ -15,7 +16,7 @@ POSES = [[-0.5, 0.0, 0.0], [0.5, 0.3, np.pi]]
 
 def run(env, actions_seq, batch=3):
     states = jax.vmap(env.reset)(jax.random.split(KEY, batch))
-    step = jax.jit(jax.vmap(env._step))
+    step = jax.jit(jax.vmap(env.step))
     out = []
     for a in actions_seq:
         states = step(states, jnp.broadcast_to(a, (batch, *a.shape)))

@@ -5,6 +5,13 @@ An env is a pair of pure functions over `EnvState`:
     state = env.reset(key)           # a new episode
     state = env.step(state, action)  # one decision step; no auto-reset (the rollout does that)
 
+Both are pure and jit-able: batched code calls them under `jax.vmap` / `jax.jit` / `lax.scan`
+(never the implementation hooks `_reset` / `_step`). What can be checked on the abstract value
+(the key's type, the action's shape and dtype) is checked at trace time, with a ValueError that
+names the problem; called on concrete arrays, `step` also checks the values (`check_action`:
+NaN, out-of-range indices) and runs one cached compiled step. Under jit the values cannot raise:
+an invalid action becomes the task's safe action and is counted in the `invalid_actions` metric.
+
 Agents are an array axis: `obs` is [n_agents, obs_size], `action` is [n_agents, *action_spec.shape],
 `reward` is [n_agents]. `n_agents` is the padded team size; `alive` says which rows are real
 agents (padding and dead agents are False and their rows are zeros). An episode ends when
@@ -26,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from magic_mj import config as config_lib
 from magic_mj.spaces import ActionSpec
 
 
@@ -74,6 +82,40 @@ class Env(abc.ABC):
     max_steps: int
     """Decision steps before truncation."""
     metric_names: tuple[str, ...]
+    config: Any = None
+    """The task's frozen config dataclass (every task names it `config`; None for the toys)."""
+    scene: Any = None
+    """The MuJoCo `magic_mj.scene.Scene` of a robot task; None for tasks without physics (grid,
+    toys), which cannot be rendered or benchmarked as scenes."""
+    decision_every: int = 1
+    """Control steps per decision step (robot tasks; frames per decision in a video)."""
+
+    # --- what callers may ask of any task (declared here so that nothing probes with hasattr) --
+    @property
+    def has_scripted_action(self) -> bool:
+        """The task has a scripted heuristic (`scripted_action`)."""
+        return type(self).scripted_action is not Env.scripted_action
+
+    def scripted_action(self, state: EnvState) -> jax.Array:
+        """The task's own heuristic action [n_agents, *action_spec.shape] for one env's state."""
+        raise ValueError(f"{self.name} has no scripted heuristic; use the random actor or a trained policy")
+
+    def step_with_trace(self, state: EnvState, action: jax.Array) -> tuple[EnvState, jax.Array | None]:
+        """`step`, also returning the per-control-step qpos [decision_every, nq] of a robot task
+        (for video); None for tasks without physics."""
+        return self.step(state, action), None
+
+    def render_overlays(self, state: EnvState) -> dict[str, jax.Array]:
+        """Per-step values a video draws besides the scene (pursuit: the prey and vision radius)."""
+        return {}
+
+    @property
+    def randomization(self):
+        """The task's `magic_mj.randomize.DomainRandomization` (message dropout and noise are
+        applied by the acting side from it); all off for tasks without one."""
+        from magic_mj.randomize import DomainRandomization
+
+        return getattr(self.config, "randomize", None) or DomainRandomization()
 
     @property
     def action_size(self) -> int:
@@ -86,19 +128,21 @@ class Env(abc.ABC):
     def _step(self, state: EnvState, action: jax.Array) -> EnvState: ...
 
     def reset(self, key: jax.Array) -> EnvState:
-        if _is_traced(key):
-            return self._reset(key)
-        if not hasattr(self, "_reset_jit"):
-            self._reset_jit = jax.jit(self._reset)
-        return self._reset_jit(key)
+        """A new episode from a PRNG key (`jax.random.key(seed)`, or a legacy uint32 [2] key)."""
+        check_key(key, f"{self.name}: reset")
+        return self._compiled("_reset")(key)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One decision step; `action` [n_agents, *action_spec.shape]."""
         self.check_action(action)
-        if _is_traced(action) or _is_traced(state.t):
-            return self._step(state, action)
-        if not hasattr(self, "_step_jit"):
-            self._step_jit = jax.jit(self._step)
-        return self._step_jit(state, jnp.asarray(action))
+        return self._compiled("_step")(state, jnp.asarray(action))
+
+    def _compiled(self, name: str):
+        """The jitted pure hook `name`, built once per env (a jit inside a user's jit is inlined)."""
+        cache = self.__dict__.setdefault("_jit_cache", {})
+        if name not in cache:
+            cache[name] = jax.jit(getattr(self, name))
+        return cache[name]
 
     def agent_end(self, state: EnvState) -> jax.Array:
         """[n_agents] bool: agents whose own episode ended with the step that produced `state` while
@@ -120,18 +164,22 @@ class Env(abc.ABC):
                 f"(n_agents={self.n_agents}, one action of shape {self.action_spec.shape} per agent); "
                 "batch over environments with jax.vmap"
             )
+        dtype = getattr(action, "dtype", None)
+        dtype = np.dtype(dtype if dtype is not None else np.asarray(action).dtype)
+        if self.action_spec.kind == "continuous":
+            real = np.issubdtype(dtype, np.floating) or np.issubdtype(dtype, np.integer)
+            if not real or dtype == np.bool_:
+                raise ValueError(f"{self.name}: continuous actions must be real numbers, got dtype {dtype}")
+        elif not np.issubdtype(dtype, np.integer) or dtype == np.bool_:
+            raise ValueError(f"{self.name}: discrete actions must be integers, got dtype {dtype}")
         if _is_traced(action):
             return
         arr = np.asarray(action)
         if self.action_spec.kind == "continuous":
-            if not np.issubdtype(arr.dtype, np.number):
-                raise ValueError(f"{self.name}: continuous actions must be numbers, got dtype {arr.dtype}")
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(arr))[:, 0]
                 raise ValueError(f"{self.name}: action contains NaN or inf (agents {sorted(set(bad.tolist()))})")
         else:
-            if not np.issubdtype(arr.dtype, np.integer):
-                raise ValueError(f"{self.name}: discrete actions must be integers, got dtype {arr.dtype}")
             n = self.action_spec.n_actions
             if np.any((arr < 0) | (arr >= n)):
                 raise ValueError(f"{self.name}: discrete actions must lie in [0, {n}), got {arr.tolist()}")
@@ -139,6 +187,19 @@ class Env(abc.ABC):
 
 def _is_traced(x) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(x))
+
+
+def check_key(key, what: str = "reset") -> None:
+    """ValueError unless `key` is a PRNG key: a typed key of shape [] (`jax.random.key`) or a
+    legacy uint32 [2] key (`jax.random.PRNGKey`). Works on abstract values (under jit / vmap)."""
+    dtype = getattr(key, "dtype", None)
+    shape = tuple(getattr(key, "shape", ()))
+    if dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key) and shape == ():
+        return
+    if dtype is not None and dtype == jnp.uint32 and shape == (2,):
+        return
+    got = f"{type(key).__name__} {repr(key)[:40]}" if dtype is None else f"an array of dtype {dtype} and shape {shape}"
+    raise ValueError(f"{what} needs a PRNG key such as jax.random.key(0), got {got}")
 
 
 def level_config(name: str, prefix: str, levels: dict, config_cls: type, overrides: dict):
@@ -151,4 +212,4 @@ def level_config(name: str, prefix: str, levels: dict, config_cls: type, overrid
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"{name}: unknown config fields {unknown}; valid: {sorted(fields)}")
-    return dataclasses.replace(levels[level](), **overrides)
+    return config_lib.replace(levels[level](), overrides, where=name)

@@ -275,6 +275,10 @@ class Pursuit(RobotTask):
         """[2] where the prey is."""
         return self._prey_pos(state.physics, state.task.rule)
 
+    def render_overlays(self, state) -> dict[str, jax.Array]:
+        """The prey [2] and the predators' vision radius [] (m), drawn by the video."""
+        return {"prey": self.prey_position(state), "vision_radius": jnp.asarray(self.config.vision_radius, jnp.float32)}
+
     # --- the scripted search heuristic, the sanity baseline -----------------------------------
     def scripted_action(self, state) -> jax.Array:
         """Lane sweep: predators sweep horizontal lanes end to end at top speed, each pass moving two

@@ -10,17 +10,18 @@ Names:
 
 `make(name, **overrides)` replaces fields of the task's config: a field of the task config itself
 (e.g. `max_steps`, `fidelity`, `defender_speed`), of its `ActionConfig` (`kind`,
-`decision_every`, ...), or of its `PhysicalParams` (`robot_mass`, ...). Unknown names raise a
-ValueError that lists the valid ones.
+`decision_every`, ...), of its `PhysicalParams` (`robot_mass`, ...) or of its
+`DomainRandomization` (`dr_mass`, `message_dropout`, ...), each checked against its annotation
+(`magic_mj.config`). Unknown names raise a ValueError that lists the valid ones; team-size
+overrides rename the task (`soccer-3v2` with `n_attackers=4` is `soccer-4v2`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from collections.abc import Callable
 
-from magic_mj import actions, randomize, robot
+from magic_mj import config as config_lib
 from magic_mj.tasks import pursuit, soccer
 from magic_mj.tasks.base import Env
 
@@ -31,45 +32,29 @@ PURSUIT_RANGE = (2, 16)
 
 
 def _apply_overrides(cfg, overrides: dict, name: str):
-    """dataclasses.replace over the config and its nested action / params configs."""
-    top = {f.name for f in dataclasses.fields(cfg)}
-    act = {f.name for f in dataclasses.fields(actions.ActionConfig)}
-    phys = {f.name for f in dataclasses.fields(robot.PhysicalParams)}
-    rand = {f.name for f in dataclasses.fields(randomize.DomainRandomization)}
-    direct, a_over, p_over, r_over = {}, {}, {}, {}
-    for key, value in overrides.items():
-        if key in top:
-            direct[key] = value
-        elif key in act:
-            a_over[key] = value
-        elif key in phys:
-            p_over[key] = value
-        elif key in rand and hasattr(cfg, "randomize"):
-            r_over[key] = value
-        else:
-            valid = sorted(top | act | phys | (rand if hasattr(cfg, "randomize") else set()))
-            raise ValueError(f"{name}: unknown override {key!r}; valid overrides: {', '.join(valid)}")
-    if "shaping" in direct and isinstance(direct["shaping"], dict):
-        direct["shaping"] = tuple(direct["shaping"].items())
-    for key in ("attacker_x", "attacker_y", "defender_x", "defender_y", "keeper_y"):
-        if key in direct:
-            direct[key] = tuple(direct[key])
-    if "primitives" in a_over:
-        a_over["primitives"] = tuple(a_over["primitives"])
-    base_action = direct.pop("action", cfg.action)
-    base_params = direct.pop("params", cfg.params)
-    base_rand = direct.pop("randomize", cfg.randomize)
-    cfg = dataclasses.replace(
-        cfg,
-        action=dataclasses.replace(base_action, **a_over),
-        params=dataclasses.replace(base_params, **p_over),
-        randomize=dataclasses.replace(base_rand, **r_over),
-        **direct,
-    )
-    return cfg
+    """`cfg` with `overrides` routed to it or its nested action / params / randomize configs and
+    type-checked (`magic_mj.config.replace`); unknown keys list the valid overrides."""
+    unknown = [k for k in overrides if k not in config_lib.valid_keys(type(cfg))]
+    if unknown:
+        valid = ", ".join(config_lib.valid_keys(type(cfg)))
+        raise ValueError(f"{name}: unknown override {unknown[0]!r}; valid overrides: {valid}")
+    return config_lib.replace(cfg, overrides, where=name)
+
+
+def _team_name(name: str, family: str, sizes: dict, overrides: dict) -> str:
+    """The task name that states the team sizes actually run: `soccer-3v2` with n_attackers=4
+    is `soccer-4v2`, `pursuit-5` with n_predators=6 is `pursuit-6`."""
+    values = {k: overrides.get(k, v) for k, v in sizes.items()}
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"{name}: {k} = {v!r}: expected an integer")
+    return family.format(**values)
 
 
 def _soccer(n_att: int, n_def: int, name: str, overrides: dict) -> Env:
+    name = _team_name(name, "soccer-{n_attackers}v{n_defenders}", {"n_attackers": n_att, "n_defenders": n_def}, overrides)
+    n_att = overrides.pop("n_attackers", n_att)
+    n_def = overrides.pop("n_defenders", n_def)
     if not (1 <= n_att <= MAX_SOCCER[0] and 0 <= n_def <= MAX_SOCCER[1]):
         raise ValueError(
             f"{name}: team sizes out of range: soccer-NvM takes 1 <= N <= {MAX_SOCCER[0]} attackers and "
@@ -82,9 +67,14 @@ def _soccer(n_att: int, n_def: int, name: str, overrides: dict) -> Env:
 
 
 def _pursuit(n: int, evade: bool, name: str, overrides: dict) -> Env:
+    family = "pursuit-evade-{n_predators}" if evade else "pursuit-{n_predators}"
+    name = _team_name(name, family, {"n_predators": n}, overrides)
+    n = overrides.pop("n_predators", n)
     lo, hi = PURSUIT_RANGE
     if not lo <= n <= hi:
         raise ValueError(f"{name}: pursuit takes {lo} to {hi} predators, got {n}")
+    if "evade" in overrides and overrides.pop("evade") is not evade:
+        raise ValueError(f"{name}: evade is set by the name (pursuit-N or pursuit-evade-N)")
     cfg = pursuit.preset(n, evade=evade)
     return pursuit.Pursuit(_apply_overrides(cfg, overrides, name), name=name)
 
@@ -125,11 +115,14 @@ EXAMPLES = (
 
 
 def make(name: str = DEFAULT_TASK, **overrides) -> Env:
-    """Build the task `name` (see the module docstring) with config `overrides`."""
+    """Build the task `name` (see the module docstring) with config `overrides`.
+
+    The built env's `name` always states the team sizes it runs: team-size overrides rename it
+    (`make("soccer-3v2", n_attackers=4).name == "soccer-4v2"`)."""
     if not isinstance(name, str):
         raise ValueError(f"task name must be a string, got {name!r}")
     for pattern, build in _PATTERNS:
         m = re.fullmatch(pattern, name)
         if m:
-            return build(m, name, overrides)
+            return build(m, name, dict(overrides))
     raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(EXAMPLES)}")

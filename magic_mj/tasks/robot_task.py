@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from magic_mj import actions, feasibility, robot
+from magic_mj import config as config_lib
 from magic_mj import randomize as dr_lib
 from magic_mj import scene as scene_lib
 from magic_mj.physics import Physics, PhysicsState
@@ -69,19 +70,28 @@ class RobotTaskConfig:
     randomize: dr_lib.DomainRandomization = dr_lib.DomainRandomization()
     """Domain randomization, noise and latency (all off by default)."""
 
+    def __post_init__(self) -> None:
+        # Every field typed as annotated, then the checks every robot task shares, then the
+        # task's own (`validate`): an invalid config cannot be built.
+        config_lib.check_fields(self)
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.substeps is not None and self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1 or None, got {self.substeps}")
+        if self.randomize.dr_wheel_radius > 0 and self.fidelity != "planar":
+            raise ValueError("dr_wheel_radius is only modelled in the planar fidelity")
+        self.validate()
+
+    def validate(self) -> None:
+        """The task's own checks (subclass configs override it); run by `__post_init__`."""
+
 
 class RobotTask(Env, abc.ABC):
     """An `Env` over an MJX robot scene. See the module docstring for the control loop."""
 
     def __init__(self, name: str, cfg: RobotTaskConfig, scene_cfg: scene_lib.SceneConfig, agent_robot: np.ndarray):
-        cfg.action.validate()
-        cfg.randomize.validate()
-        if cfg.randomize.dr_wheel_radius > 0 and cfg.fidelity != "planar":
-            raise ValueError("dr_wheel_radius is only modelled in the planar fidelity")
-        if cfg.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {cfg.max_steps}")
         self.name = name
-        self.cfg = cfg
+        self.config = cfg
         self.scene = scene_lib.build(scene_cfg)
         self.physics = Physics(self.scene)
         self.agent_robot = np.asarray(agent_robot, np.int32)
@@ -119,7 +129,7 @@ class RobotTask(Env, abc.ABC):
     def _initial_state(self, key, poses, ball, prey) -> EnvState:
         ps = self.physics.make_state(poses, ball)
         rule = self.initial_rule(poses, ball, prey)
-        dr = self.cfg.randomize
+        dr = self.config.randomize
         key, k_dr, k_obs = jax.random.split(key, 3)
         scales = dr_lib.sample_scales(dr, k_dr, self.n_robots) if dr.dynamics_active else {}
         task = RobotTaskState(
@@ -149,12 +159,10 @@ class RobotTask(Env, abc.ABC):
 
     def step_with_trace(self, state: EnvState, action: jax.Array) -> tuple[EnvState, jax.Array]:
         """`step`, also returning qpos after each control step [decision_every, nq] (for video)."""
-        cmd = actions.to_wheel_commands(self.cfg.action, action)
-        bad = ~jnp.all(jnp.isfinite(cmd), axis=-1)
-        cmd = jnp.where(bad[:, None], 0.0, cmd)
+        cmd, bad = actions.wheel_commands(self.config.action, action)
         key, k_steps, k_obs = jax.random.split(state.key, 3)
         rule0 = state.task.rule
-        dr = self.cfg.randomize
+        dr = self.config.randomize
         model = self.physics.randomized_model(state.task.dr) if dr.dynamics_active else None
 
         def control_step(carry, k):
@@ -206,17 +214,7 @@ class RobotTask(Env, abc.ABC):
         task = task.replace(rule=self.end_of_decision(task.rule))
         alive = self.agent_alive(task.rule)
         done = terminated | truncated
-        n_alive = jnp.maximum(jnp.sum(alive_before), 1)
-        m = dict(state.metrics)
-        m["return"] = m["return"] + jnp.sum(reward) / n_alive
-        m["steps_taken"] = t.astype(jnp.float32)
-        m["control_steps"] = m["control_steps"] + jnp.sum(live)
-        m["invalid_actions"] = m["invalid_actions"] + jnp.sum(bad & alive_before)
-        for k in feas_steps:
-            m[f"feas/{k}_steps"] = m[f"feas/{k}_steps"] + feas_steps[k]
-        for k in feas_count:
-            m[f"feas/{k}_count"] = m[f"feas/{k}_count"] + feas_count[k]
-        m["success"] = jnp.where(done, success.astype(jnp.float32), 0.0)
+        m = self._base_metrics(state, reward, live, bad, feas_steps, feas_count, success & done)
         m.update(self.update_metrics(m, rule0, task.rule, terminated, truncated, success))
         new = EnvState(
             physics=ps,
@@ -232,13 +230,37 @@ class RobotTask(Env, abc.ABC):
         )
         return new, qpos_trace
 
+    def _base_metrics(self, state, reward, live, bad, feas_steps, feas_count, success) -> dict[str, jax.Array]:
+        """The metrics every robot task keeps, after one decision step: reward [n_agents], live
+        [decision_every] control steps run, bad [n_agents] invalid actions, success [] at the end."""
+        m = dict(state.metrics)
+        m["return"] = m["return"] + jnp.sum(reward) / jnp.maximum(jnp.sum(state.alive), 1)
+        m["steps_taken"] = (state.t + 1).astype(jnp.float32)
+        m["control_steps"] = m["control_steps"] + jnp.sum(live)
+        m["invalid_actions"] = m["invalid_actions"] + jnp.sum(bad & state.alive)
+        for k in feas_steps:
+            m[f"feas/{k}_steps"] = m[f"feas/{k}_steps"] + feas_steps[k]
+        for k in feas_count:
+            m[f"feas/{k}_count"] = m[f"feas/{k}_count"] + feas_count[k]
+        m["success"] = success.astype(jnp.float32)
+        return m
+
     def _noisy_obs(self, obs, alive, key):
-        sigma = self.cfg.randomize.obs_noise
+        sigma = self.config.randomize.obs_noise
         if sigma <= 0:
             return obs
         return obs + sigma * jax.random.normal(key, obs.shape) * alive[:, None]
 
     # --- public helpers -----------------------------------------------------------------------
+    @property
+    def cfg(self) -> RobotTaskConfig:
+        """Old name of `config` (every task names its config `config`)."""
+        return self.config
+
+    @cfg.setter
+    def cfg(self, value: RobotTaskConfig) -> None:
+        self.config = value
+
     def robot_poses(self, state: EnvState) -> jax.Array:
         """[n_robots, 3] (x, y, yaw) of every robot in the scene, blue team first."""
         return self.physics.robot_poses(state.physics)

@@ -31,9 +31,12 @@ steps_taken (episode length), return (team mean of the alive agents' summed rewa
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
+from magic_mj import config as config_lib
 from magic_mj import spaces
 from magic_mj.tasks.base import Env, EnvState
 
@@ -169,10 +172,31 @@ class ToyContinuous(_ToyConsensus):
         return error, error < self.tol
 
 
+@dataclasses.dataclass(frozen=True)
+class ToyConfig:
+    """The toys' settings (`make_env` overrides), type-checked on construction."""
+
+    n_agents: int = 3
+    min_agents: int | None = None
+    max_steps: int = 4
+    tol: float = 0.2
+    """toy-continuous: the error below which an agent is right."""
+
+    def __post_init__(self) -> None:
+        config_lib.check_fields(self)
+
+
 def make_env(name: str, **kwargs) -> Env:
-    """A toy env by name: "toy-comm" (discrete) or "toy-continuous"; kwargs go to its constructor."""
+    """A toy env by name: "toy-comm" (discrete) or "toy-continuous"; kwargs are `ToyConfig` fields
+    (`tol` for toy-continuous only)."""
+    if name not in ("toy-comm", "toy-continuous"):
+        raise ValueError(f"unknown toy env {name!r}; choose 'toy-comm' or 'toy-continuous'")
+    if name == "toy-comm" and "tol" in kwargs:
+        raise ValueError("toy-comm: unknown config fields ['tol'] (tol is toy-continuous's)")
+    cfg = config_lib.build(ToyConfig, kwargs, where=name)
     if name == "toy-comm":
-        return ToyComm(**kwargs)
-    if name == "toy-continuous":
-        return ToyContinuous(**kwargs)
-    raise ValueError(f"unknown toy env {name!r}; choose 'toy-comm' or 'toy-continuous'")
+        env = ToyComm(cfg.n_agents, cfg.min_agents, cfg.max_steps)
+    else:
+        env = ToyContinuous(cfg.n_agents, cfg.min_agents, cfg.max_steps, cfg.tol)
+    env.config = cfg
+    return env
