@@ -1,13 +1,15 @@
-"""Rendering throughput: frames/s of `magic_mj.render.EpisodeRenderer` at 640x480 per camera.
+"""Rendering throughput: frames/s of `magic_mj.render.EpisodeRenderer` per camera and quality.
 
-Replays a synthetic soccer episode (3 blue learners, 2 red, robots on smooth random paths, two
-communication rounds of soft all-to-all graphs, score/steps text) and times `render_frame`
-after a warm-up. "full" draws edges and the text strip (what a demo video uses); "bare" draws
-neither, to show the overlays' cost. On a machine without a display the script selects
-MUJOCO_GL=egl (GPU EGL with an NVIDIA driver, Mesa's CPU llvmpipe otherwise); the GL renderer
-string in the output says which one ran.
+Replays a synthetic episode (soccer: 3 blue learners, 2 red; pursuit-5: 5 blue, the prey, vision
+rings; robots on smooth random paths, soft all-to-all communication graphs, per-step text) and
+times `render_frame` after a warm-up, in CPU seconds of this process (what a loaded machine does
+not distort) and wall seconds. "full" draws edges and the text strip (what a video uses); "bare"
+draws neither, to show the overlays' cost. `--quality fast full` compares the renderer's default
+(no multisampling, coarser tessellation) with the model's own visual settings. On a machine
+without a display the script selects MUJOCO_GL=egl (GPU EGL with an NVIDIA driver, Mesa's CPU
+llvmpipe otherwise); the GL renderer string in the output says which one ran.
 
-    python eval/bench_render.py [--frames 60] [--width 640 --height 480] [--trails] [--json]
+    python eval/bench_render.py [--scene pursuit-5] [--quality fast full] [--frames 60] [--trails] [--json]
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from magic_mj import render
 
 
 def synthetic_recording(scene, n_frames: int, seed: int = 0) -> render.Recording:
-    """A soccer-like episode: robots on smooth random paths inside the arena, soft graphs."""
+    """An episode of `scene`: robots on smooth random paths inside the arena, soft graphs among
+    the blue robots; pursuit scenes also get the prey and vision rings (pursuit-5's radius)."""
     import numpy as np
 
     from magic_mj import robot
@@ -50,12 +53,15 @@ def synthetic_recording(scene, n_frames: int, seed: int = 0) -> render.Recording
     n_agents = scene.config.n_blue
     graphs = rng.uniform(0.2, 1.0, (n_frames, 2, n_agents, n_agents)).astype(np.float32)
     del x0, y0
+    pursuit = scene.config.arena == "pursuit"
     return render.Recording(
         qpos=qpos,
-        task="soccer",
+        task=scene.config.arena,
         graphs=graphs,
         agent_robot=np.arange(n_agents),
         text={"score": np.zeros((n_frames, 2), int), "steps": np.arange(n_frames)},
+        vision_radius=0.428 if pursuit else None,
+        prey_xy=np.array([0.3, 0.2]) if pursuit else None,
     )
 
 
@@ -69,20 +75,22 @@ def gl_renderer_string() -> str:
         return "?"
 
 
-def bench(scene, camera: str, width: int, height: int, n_frames: int, full: bool, trails: bool) -> dict:
+def bench(scene, camera: str, width: int, height: int, n_frames: int, full: bool, trails: bool,
+          quality: str = "fast") -> dict:  # fmt: skip
     rec = synthetic_recording(scene, n_frames + 3)
     with render.EpisodeRenderer(
-        scene, width, height, camera=camera, edges=full, text=full, trails=trails
+        scene, width, height, camera=camera, edges=full, text=full, trails=trails, quality=quality
     ) as r:
         gl = gl_renderer_string()
         for t in range(3):  # warm-up: shader compilation, texture upload
             r.render_frame(rec, t)
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), time.process_time()
         for t in range(3, n_frames + 3):
             r.render_frame(rec, t)
-        elapsed = time.perf_counter() - start
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu0
     return {
         "camera": camera,
+        "quality": quality,
         "mode": "full" if full else "bare",
         "trails": trails,
         "width": width,
@@ -91,6 +99,8 @@ def bench(scene, camera: str, width: int, height: int, n_frames: int, full: bool
         "seconds": round(elapsed, 4),
         "fps": round(n_frames / elapsed, 2),
         "ms_per_frame": round(1000 * elapsed / n_frames, 2),
+        "cpu_ms_per_frame": round(1000 * cpu / n_frames, 2),
+        "cpu_fps": round(n_frames / cpu, 2) if cpu > 0 else None,
         "gl_renderer": gl,
     }
 
@@ -101,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--cameras", nargs="+", default=["top", "perspective"])
+    parser.add_argument("--scene", default="soccer-3v2", choices=["soccer-3v2", "pursuit-5"])
+    parser.add_argument("--quality", nargs="+", default=["fast"], choices=list(render.QUALITIES))
     parser.add_argument("--trails", action="store_true", help="also draw trails in the full mode")
     parser.add_argument("--no-bare", action="store_true", help="skip the bare (no overlays) runs")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -109,13 +121,16 @@ def main(argv: list[str] | None = None) -> int:
     backend = render.ensure_headless_gl()  # before the first mujoco import (scene below)
     from magic_mj import scene as scene_lib
 
-    scene = scene_lib.build(scene_lib.SceneConfig(arena="soccer", n_blue=3, n_red=2))
+    if args.scene == "pursuit-5":
+        scene = scene_lib.build(scene_lib.SceneConfig(arena="pursuit", n_blue=5, n_red=1, ball=False))
+    else:
+        scene = scene_lib.build(scene_lib.SceneConfig(arena="soccer", n_blue=3, n_red=2))
     rows = []
-    for camera in args.cameras:
-        for full in (True,) if args.no_bare else (True, False):
-            rows.append(
-                bench(scene, camera, args.width, args.height, args.frames, full, args.trails and full)
-            )
+    for quality in args.quality:
+        for camera in args.cameras:
+            for full in (True,) if args.no_bare else (True, False):
+                rows.append(bench(scene, camera, args.width, args.height, args.frames, full,
+                                  args.trails and full, quality))  # fmt: skip
     result = {
         "benchmark": "render",
         "mujoco_gl": backend,
@@ -128,10 +143,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(f"MUJOCO_GL={backend}  GL renderer: {rows[0]['gl_renderer'] if rows else '?'}")
-        print(f"{'camera':<12} {'mode':<5} {'size':>9} {'frames/s':>9} {'ms/frame':>9}")
+        print(f"{'quality':<8} {'camera':<12} {'mode':<5} {'size':>9} {'frames/s':>9} {'cpu ms/frame':>13}")
         for r in rows:
             size = f"{r['width']}x{r['height']}"
-            print(f"{r['camera']:<12} {r['mode']:<5} {size:>9} {r['fps']:>9.1f} {r['ms_per_frame']:>9.1f}")
+            print(f"{r['quality']:<8} {r['camera']:<12} {r['mode']:<5} {size:>9} {r['fps']:>9.1f} "
+                  f"{r['cpu_ms_per_frame']:>13.1f}")  # fmt: skip
     return 0
 
 

@@ -5,7 +5,9 @@
 Runs, in priority order, MJX physics-only and full task steps for the 5-robot soccer scene and the
 10-robot pursuit scene at several batch sizes and both fidelities, appending one JSON object per
 configuration to --out as soon as it is measured (a timeout keeps what was done), and stops
-starting new configurations after --budget seconds. Prints a table at the end.
+starting new configurations after --budget seconds. Prints a table at the end, and exits with
+status 1 when any configuration failed (its row holds the error), so a failed row fails the stage.
+Needs magic_mj importable (`pip install -e .`, or PYTHONPATH=. from the repository root).
 """
 
 from __future__ import annotations
@@ -15,11 +17,8 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from magic_mj import bench  # noqa: E402
+from magic_mj import bench
 
 PLAN = [
     # (scene, fidelity, batch, physics_only)
@@ -42,15 +41,18 @@ PLAN = [
 ]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="bench.jsonl")
     ap.add_argument("--budget", type=float, default=420.0, help="seconds after which no new config starts")
     ap.add_argument("--steps", type=int, default=40, help="steps per timed call")
     ap.add_argument("--cpu-steps", type=int, default=1000)
     ap.add_argument("--only", default="", help="comma-separated indices into the plan")
-    args = ap.parse_args()
+    ap.add_argument("--batch", type=int, default=None, help="run every row at this batch instead (smoke tests)")
+    args = ap.parse_args(argv)
     plan = PLAN if not args.only else [PLAN[int(i)] for i in args.only.split(",")]
+    if args.batch is not None:
+        plan = [(scene, fid, args.batch, phys) for scene, fid, _, phys in plan]
     t0 = time.time()
     rows = []
     for scene, fid, batch, phys in plan:
@@ -78,7 +80,11 @@ def main() -> None:
             f"{r['control_steps_per_s']:>14.0f} {env_rate:>12} {r['cpu_mujoco_control_steps_per_s']:>10.0f}"
         )
     print("device:", rows[0].get("device") if rows else "?", "| XLA_FLAGS:", os.environ.get("XLA_FLAGS", ""))
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        print(f"{len(failed)} of {len(rows)} configurations failed", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

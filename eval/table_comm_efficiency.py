@@ -23,12 +23,9 @@ import argparse
 import json
 import math
 import pathlib
-import sys
 from collections import defaultdict
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from table_pp import find_runs, load, mean_se  # noqa: E402
+from magic_mj.results import find_runs, mean_se, run_log
 
 THESIS = {  # Table 3.4: density, avg steps w/ comms, improvement, improvement / density
     "magic": (0.644, 8.504, 7.562, 11.743),
@@ -43,15 +40,14 @@ COLUMNS = ("density", "steps", "steps_blocked", "improvement", "efficiency")
 def evaluate(run_dir: pathlib.Path, episodes: int, seed: int) -> dict:
     import jax.numpy as jnp
 
-    from magic_mj import actors, runs
-    from magic_mj.evaluate import run_episodes
+    from magic_mj import acting, runs
 
     loaded = runs.load_run(run_dir)
     env, n = loaded.env, loaded.env.n_agents
 
     def steps_and_density(link_mask_fn):
-        actor = actors.policy_actor(loaded.policy, loaded.params, env, link_mask_fn=link_mask_fn)
-        res = run_episodes(env, actor, episodes, batch=min(episodes, 1000), seed=seed)
+        actor = acting.policy_actor(loaded.policy, loaded.params, env, link_mask_fn=link_mask_fn)
+        res = acting.run_episodes(env, actor, episodes, batch=min(episodes, 1000), seed=seed)
         return float(res.metrics["steps_taken"].mean()), float(res.density[:, 0].mean())
 
     steps, density = steps_and_density(None)
@@ -69,7 +65,7 @@ def trained_steps(run_dir: pathlib.Path) -> int | None:
     """Env steps the run was trained for (its last metrics.csv row), None if it has no log."""
     if not (run_dir / "metrics.csv").is_file():
         return None
-    rows = load(run_dir)[2]
+    rows = run_log(run_dir)[2]
     return int(rows[-1]["env_steps"]) if rows else None
 
 

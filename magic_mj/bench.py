@@ -15,7 +15,7 @@ import jax
 import mujoco
 import numpy as np
 
-from magic_mj import robot
+from magic_mj import acting, robot
 from magic_mj.tasks.registry import make
 from magic_mj.tasks.robot_task import RobotTask
 
@@ -89,7 +89,7 @@ def run(
     if batch < 1 or steps < 1:
         raise ValueError(f"batch and steps must be >= 1, got batch={batch}, steps={steps}")
     env = make(scene)
-    if not isinstance(env, RobotTask):
+    if env.scene is None:
         raise ValueError(f"bench measures robot scenes; {scene!r} has no physics")
     if env.config.fidelity != fidelity:
         env = make(scene, fidelity=fidelity)
@@ -111,14 +111,9 @@ def run(
         args = (states.physics, jax.random.key(seed + 1))
         control_per_call = steps
     else:
-        spec = env.action_spec
 
         def body(s, k):
-            if spec.kind == "continuous":
-                a = jax.random.uniform(k, (batch, env.n_agents, 2), minval=-limit, maxval=limit)
-            else:
-                a = jax.random.randint(k, (batch, env.n_agents), 0, spec.n_actions)
-            return jax.vmap(env._step)(s, a), None
+            return jax.vmap(env.step)(s, acting.random_actions(env, k, batch)), None
 
         @jax.jit
         def loop(s, key):
@@ -154,15 +149,3 @@ def run(
 
 def as_dict(result: BenchResult) -> dict:
     return dataclasses.asdict(result)
-
-
-def run_table(scenes, fidelities, batches, steps, physics_only_too=True, **kw) -> list[dict]:
-    """Every combination, physics-only and full task; for docs tables."""
-    rows = []
-    for sc in scenes:
-        for fid in fidelities:
-            for b in batches:
-                modes = (True, False) if physics_only_too else (False,)
-                for po in modes:
-                    rows.append(as_dict(run(sc, fid, b, steps, physics_only=po, **kw)))
-    return rows

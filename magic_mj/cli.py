@@ -28,27 +28,12 @@ class UsageError(Exception):
     """A problem with what the user asked for; printed as one line."""
 
 
-def _parse_overrides(items: tuple[str, ...], what: str) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise UsageError(f"{what} override {item!r} must look like key=value")
-        key, raw = item.split("=", 1)
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        if isinstance(value, list):
-            value = tuple(value)
-        out[key.strip().replace("-", "_")] = value
-    return out
-
-
 def _setup_jax(cache: bool = True) -> None:
-    """Settings for every command: a persistent compilation cache (MJX compiles take seconds)."""
+    """Settings for every command: a persistent compilation cache (MJX compiles take seconds),
+    unless the caller (a test, a notebook) chose a cache directory already."""
     import jax
 
-    if cache:
+    if cache and not jax.config.jax_compilation_cache_dir:
         path = os.environ.get("MAGIC_MJ_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "magic_mj" / "jax"))
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -77,15 +62,21 @@ class Train:
     seed: int | None = None
     lr: float | None = None
     resume: bool = False
-    """Continue the run in --out from its latest checkpoint."""
+    """Continue the run in --out as its recipe.json records it, from its newest intact checkpoint
+    (flags given with --resume must agree with the recipe, except total_steps, checkpoint_every,
+    keep_checkpoints, log_every, updates_per_chunk and num_devices)."""
+    resume_step: int | None = None
+    """With --resume: continue from this checkpoint update instead of the newest intact one (the
+    newer ones are moved to superseded_checkpoints/)."""
     time_budget: float | None = None
     """Stop (after a checkpoint) once training has run this many seconds."""
     task_override: tuple[str, ...] = ()
-    """Task config overrides, key=value (e.g. kind=discrete decision_every=3 robot_mass=0.3)."""
+    """Task config overrides, key=value (e.g. kind=discrete decision_every=3 robot_mass=0.3
+    message_dropout=0.1); each value is checked against the config field's type."""
     policy_override: tuple[str, ...] = ()
     """Policy config overrides, key=value (e.g. hid_size=64)."""
     train_override: tuple[str, ...] = ()
-    """Other TrainConfig fields, key=value (e.g. entropy_coef=0.01 checkpoint_every=50)."""
+    """Other TrainConfig fields, key=value (e.g. entropy_coef=0.01 checkpoint_every=50 ppo.epochs=2)."""
     progress: bool = True
     num_devices: int | None = None
     """Shard the env batch over this many devices (default: all, over every host)."""
@@ -98,57 +89,48 @@ class Train:
 
 
 def cmd_train(a: Train) -> int:
+    from magic_mj import rundir
+
     if a.distributed or a.coordinator is not None:
         from magic_mj.learn import distributed
 
         distributed.initialize(a.coordinator, a.num_processes, a.process_id)
-    from magic_mj import runs
-    from magic_mj.learn import train as train_lib
-
-    base = runs.load_recipe(a.config) if a.config else runs.Recipe()
-    flat = {k: v for k, v in (("learner", a.learner), ("num_envs", a.num_envs), ("total_steps", a.total_steps),
-                              ("rollout_len", a.rollout_len), ("seed", a.seed), ("lr", a.lr),
-                              ("num_devices", a.num_devices)) if v is not None}  # fmt: skip
-    flat.update(_parse_overrides(a.train_override, "train"))
-    train_dict = train_lib.config_to_dict(base.train) if base.train is not None else {}
-    if base.train is not None and "learner" in flat and flat["learner"] != base.train.learner:
-        train_dict = {}  # a different learner starts from its own defaults
-    train_dict.update(flat)
-    recipe = runs.Recipe.from_dict(
-        {
-            "task": a.task or base.task,
-            "task_overrides": {**dict(base.task_overrides), **_parse_overrides(a.task_override, "task")},
-            "method": a.algo or base.method,
-            "policy_preset": base.policy_preset,
-            "policy_overrides": {**dict(base.policy_overrides), **_parse_overrides(a.policy_override, "policy")},
-            "train": train_dict,
-        }
-    )
-    env = runs.build_env(recipe)
-    policy = runs.build_policy(recipe, env)
-    out = pathlib.Path(a.out)
-    from magic_mj.learn import checkpoint as ckpt_lib
-
-    ckpt_lib.ensure_writable_dir(out)
-    runs.write_recipe(out, recipe)
-    callbacks = []
-    if a.time_budget is not None:
-        budget = a.time_budget
-        callbacks.append(lambda u, row: row["time_s"] >= budget)
-    from magic_mj import randomize
-
-    dr = getattr(getattr(env, "cfg", None), "randomize", None)
-    link_fn = randomize.link_mask_fn(dr) if dr is not None else None
-    if dr is not None and dr.message_noise > 0 and recipe.train.message_noise == 0:
-        recipe = dataclasses.replace(recipe, train=dataclasses.replace(recipe.train, message_noise=dr.message_noise))
-    summary = train_lib.run_training(
-        recipe.train, env, policy, out, resume=a.resume, progress=a.progress, callbacks=callbacks, link_mask_fn=link_fn
-    )
+    train = {k: v for k, v in (("learner", a.learner), ("num_envs", a.num_envs), ("total_steps", a.total_steps),
+                               ("rollout_len", a.rollout_len), ("seed", a.seed), ("lr", a.lr),
+                               ("num_devices", a.num_devices)) if v is not None}  # fmt: skip
+    train.update(rundir.parse_train_overrides(a.train_override))
+    requested = rundir.requested_recipe(a.config, {
+        "task": a.task, "method": a.algo, "train": train,
+        "task_overrides": rundir.parse_free_overrides(a.task_override, "task"),
+        "policy_overrides": rundir.parse_free_overrides(a.policy_override, "policy"),
+    })  # fmt: skip
+    plan = rundir.plan_training(requested, a.out, resume=a.resume, resume_step=a.resume_step)
+    plan.commit(report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr))
+    summary = _run_training(plan, a.time_budget, a.progress)
     final = summary.get("final", {})
-    print(json.dumps({"out": str(out), "updates": summary["updates"], "env_steps": summary["env_steps"],
+    print(json.dumps({"out": str(plan.out), "updates": summary["updates"], "env_steps": summary["env_steps"],
                       "env_sps": summary["env_sps"], "success": final.get("success"),
                       "steps_taken": final.get("steps_taken"), "return": final.get("return")}))  # fmt: skip
     return 0
+
+
+def _run_training(plan, time_budget: float | None, progress: bool) -> dict:
+    """Train the planned run; metrics.csv is fsynced with every checkpoint (and when stopping)."""
+    from magic_mj import fileio
+    from magic_mj.learn import train as train_lib
+
+    exp = plan.experiment
+    cfg = exp.recipe.train
+    csv_path = plan.out / "metrics.csv"
+
+    def sync_and_budget(update: int, row: dict) -> bool:
+        stop = time_budget is not None and row["time_s"] >= time_budget
+        if stop or update % cfg.checkpoint_every == 0 or update >= cfg.num_updates:
+            fileio.fsync_path(csv_path)
+        return stop
+
+    return train_lib.run_training(cfg, exp.env, exp.policy, plan.out, resume=plan.resume, progress=progress,
+                                  callbacks=[sync_and_budget], link_mask_fn=exp.link_mask_fn)  # fmt: skip
 
 
 # --- eval ----------------------------------------------------------------------------------------
@@ -169,19 +151,21 @@ class Eval:
     """Independent evaluation seeds (strata of the bootstrap)."""
     mode: Literal["both", "deterministic", "stochastic"] = "both"
     batch: int = 256
+    """Episodes run in parallel (>= 1)."""
     json: bool = False
     """Print the full result as JSON."""
     out: str | None = None
     """Write results JSON (and marl-eval JSON beside it) here."""
     task_override: tuple[str, ...] = ()
+    """Task config overrides for the evaluation, key=value (e.g. dr_mass=0.2 message_dropout=0.1)."""
 
 
 def cmd_eval(a: Eval) -> int:
-    from magic_mj import evaluate
+    from magic_mj import evaluate, rundir
 
     result = evaluate.evaluate_run(
         run=a.run, policy=a.policy, task=a.task, episodes=a.episodes, seeds=a.seeds, mode=a.mode,
-        batch=a.batch, out=a.out, task_overrides=_parse_overrides(a.task_override, "task"),
+        batch=a.batch, out=a.out, task_overrides=rundir.parse_free_overrides(a.task_override, "task"),
     )  # fmt: skip
     print(json.dumps(result, indent=2) if a.json else evaluate.format_table(result))
     return 0
@@ -202,22 +186,35 @@ class Render:
     """K episodes are tiled into one video."""
     camera: str = "top"
     """top or perspective."""
-    width: int = 640
-    height: int = 480
+    width: int | None = None
+    """Pixels per episode tile (default 640 for one episode, 480 when several are tiled)."""
+    height: int | None = None
+    """Pixels per episode tile (default 480 for one episode, 360 when several are tiled)."""
     seed: int = 0
     deterministic: bool = False
     trails: bool = False
     fmt: Literal["mp4", "gif"] | None = None
+    stride: int = 1
+    """Render every stride-th control step (the video still plays in real time)."""
+    task_override: tuple[str, ...] = ()
+    """Task config overrides, key=value (e.g. max_steps=100 message_dropout=0.2)."""
+    json: bool = False
+    """Print what was written as JSON."""
+
+
+def _print_written(info: dict, as_json: bool) -> None:
+    print(json.dumps(info) if as_json else f"wrote {info['out']} ({info['frames']} frames, {info['render_s']:.1f} s)")
 
 
 def cmd_render(a: Render) -> int:
-    from magic_mj import video  # main() selected the headless GL backend before any mujoco import
+    from magic_mj import rundir, video  # main() selected the headless GL backend before any mujoco import
 
-    path = video.render_to_file(
+    info = video.render_to_file(
         out=a.out, run=a.run, policy=a.policy, task=a.task, episodes=a.episodes, camera=a.camera,
         width=a.width, height=a.height, seed=a.seed, deterministic=a.deterministic, trails=a.trails, fmt=a.fmt,
+        stride=a.stride, task_overrides=rundir.parse_free_overrides(a.task_override, "task"), details=True,
     )  # fmt: skip
-    print(f"wrote {path}")
+    _print_written(info, a.json)
     return 0
 
 
@@ -229,14 +226,19 @@ class Demo:
     episodes: int = 1
     camera: str = "top"
     seed: int = 0
+    task_override: tuple[str, ...] = ()
+    """Task config overrides, key=value (e.g. max_steps=100)."""
+    json: bool = False
+    """Print what was written as JSON."""
 
 
 def cmd_demo(a: Demo) -> int:
-    from magic_mj import runs, video  # main() selected the headless GL backend
+    from magic_mj import rundir, runs, video  # main() selected the headless GL backend
 
-    path = video.render_to_file(out=a.out, run=str(runs.pretrained_dir()), policy="run", episodes=a.episodes,
-                                camera=a.camera, seed=a.seed)  # fmt: skip
-    print(f"wrote {path}")
+    info = video.render_to_file(out=a.out, run=str(runs.pretrained_dir()), policy="run", episodes=a.episodes,
+                                camera=a.camera, seed=a.seed, details=True,
+                                task_overrides=rundir.parse_free_overrides(a.task_override, "task"))  # fmt: skip
+    _print_written(info, a.json)
     return 0
 
 
@@ -258,10 +260,12 @@ class Robustness:
     """Evaluate on this fidelity instead of the run's (planar-to-wheeled transfer)."""
     out: str = "robustness.png"
     batch: int = 256
+    task_override: tuple[str, ...] = ()
+    """Task config overrides applied at every level, key=value (e.g. max_steps=100)."""
 
 
 def cmd_robustness(a: Robustness) -> int:
-    from magic_mj import robustness
+    from magic_mj import robustness, rundir
 
     if not a.run:
         raise UsageError("give at least one --run")
@@ -269,7 +273,8 @@ def cmd_robustness(a: Robustness) -> int:
         levels = [float(x) for x in a.levels.split(",") if x.strip()]
     except ValueError as e:
         raise UsageError(f"--levels must be comma-separated numbers, got {a.levels!r}") from e
-    result = robustness.sweep(list(a.run), a.param, levels, episodes=a.episodes, fidelity=a.fidelity, out=a.out, batch=a.batch)
+    result = robustness.sweep(list(a.run), a.param, levels, episodes=a.episodes, fidelity=a.fidelity, out=a.out,
+                              batch=a.batch, task_overrides=rundir.parse_free_overrides(a.task_override, "task"))  # fmt: skip
     print(json.dumps(result, indent=2))
     return 0
 
@@ -287,13 +292,16 @@ class Bench:
     steps: int = 100
     physics_only: bool = False
     """Time the physics alone instead of the full task step (rules, observations, defenders)."""
+    cpu_steps: int = 2000
+    """Control steps of the C MuJoCo (one thread) comparison."""
     json: bool = False
 
 
 def cmd_bench(a: Bench) -> int:
     from magic_mj import bench
 
-    result = bench.as_dict(bench.run(a.scene, a.fidelity, a.batch, a.steps, physics_only=a.physics_only))
+    result = bench.as_dict(bench.run(a.scene, a.fidelity, a.batch, a.steps, physics_only=a.physics_only,
+                                     cpu_steps=a.cpu_steps))  # fmt: skip
     if a.json:
         print(json.dumps(result))
     else:
@@ -303,6 +311,7 @@ def cmd_bench(a: Bench) -> int:
 
 
 COMMANDS = {
+    # name: (arguments dataclass, handler(arguments) -> exit status); one row per subcommand.
     "train": (Train, cmd_train),
     "eval": (Eval, cmd_eval),
     "render": (Render, cmd_render),
@@ -313,7 +322,7 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    argv = sys.argv[1:] if argv is None else list(argv)
     from magic_mj.platform import pin_single_core_on_cpu_hosts
 
     pin_single_core_on_cpu_hosts()
@@ -330,13 +339,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     handler = next(fn for cls, fn in COMMANDS.values() if isinstance(args, cls))
     _setup_jax()
+    from magic_mj.fileio import OutputDirError
     from magic_mj.learn.checkpoint import CheckpointError
 
     try:
         return handler(args)
-    except (UsageError, ValueError, FileNotFoundError, CheckpointError, OSError) as e:
-        print(f"magic-mj {argv[0] if argv else ''}: error: {e}", file=sys.stderr)
+    except (UsageError, ValueError, FileNotFoundError, CheckpointError, OutputDirError, OSError) as e:
+        message = " ".join(str(e).split())  # one line, whatever the exception's layout
+        print(f"magic-mj {argv[0] if argv else ''}: error: {message}", file=sys.stderr)
         return 2
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,7 +1,8 @@
-"""Evaluation: run episodes, aggregate metrics with the marl-eval protocol, write marl-eval JSON.
+"""Evaluation: aggregate episode metrics with the marl-eval protocol, write marl-eval JSON.
 
-- `run_episodes(env, actor, n_episodes)` runs batched episodes to their end and returns every
-  episode's metrics (the env's `metrics` at its final step) plus communication statistics.
+- `run_episodes(env, actor, n_episodes)` (from `magic_mj.acting`) runs batched episodes to their
+  end and returns every episode's metrics (the env's `metrics` at its final step) plus
+  communication statistics.
 - `iqm` / `bootstrap_ci`: interquartile mean and stratified-bootstrap 95% confidence intervals over
   episodes within seeds (seeds are the strata), as rliable / marl-eval compute them
   (shared/research/marl.md 3.3).
@@ -11,132 +12,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from magic_mj.actors import Actor
-from magic_mj.tasks.base import Env
-
-
-@dataclasses.dataclass
-class EpisodeResults:
-    metrics: dict[str, np.ndarray]
-    """metric name -> [n_episodes] values at each episode's end."""
-    density: np.ndarray
-    """[n_episodes, rounds] mean communication-graph density over the episode's steps."""
-    graphs: np.ndarray | None = None
-    """[n_episodes, T, rounds, n, n] per-step graphs (record=True), zeros after the end."""
-    alive: np.ndarray | None = None
-    """[n_episodes, T, n] alive masks (record=True)."""
-    qpos: np.ndarray | None = None
-    """[n_episodes, T_control, nq] per-control-step qpos (record=True, robot tasks)."""
-    lengths: np.ndarray | None = None
-    """[n_episodes] decision steps of each episode."""
-    extras: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
-    """Per-step task extras when recording, e.g. "first_arrival" / "ball_touched" [n_episodes, T]."""
-
-
-def graph_density(graphs: jax.Array, alive: jax.Array) -> jax.Array:
-    """graphs [..., R, n, n], alive [..., n] -> [..., R] share of possible directed edges between
-    distinct alive agents that are present (1 = complete graph)."""
-    a = alive.astype(jnp.float32)
-    pair = a[..., :, None] * a[..., None, :] * (1 - jnp.eye(a.shape[-1]))
-    n_pairs = jnp.maximum(jnp.sum(pair, axis=(-1, -2)), 1.0)
-    return jnp.sum(graphs * pair[..., None, :, :], axis=(-1, -2)) / n_pairs[..., None]
-
-
-def run_episodes(
-    env: Env,
-    actor: Actor,
-    n_episodes: int,
-    batch: int | None = None,
-    seed: int = 0,
-    record: bool = False,
-    progress: bool = False,
-) -> EpisodeResults:
-    """Run `n_episodes` full episodes, `batch` at a time, and collect their metrics.
-
-    Each wave resets `batch` envs and steps them `env.max_steps` decisions; an env that finishes
-    early is frozen (its metrics are those of its last step), so every episode counts exactly once.
-    """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-    batch = min(n_episodes, batch or 256)
-    waves = math.ceil(n_episodes / batch)
-    rounds = max(actor.n_rounds, 1)
-    T = env.max_steps
-    traced_qpos = record and hasattr(env, "step_with_trace")
-
-    def wave(key):
-        k_reset, k_run = jax.random.split(key)
-        states = jax.vmap(env.reset)(jax.random.split(k_reset, batch))
-        carry = actor.init(batch)
-
-        def body(c, k):
-            states, carry, finished, dens_sum, steps = c
-            action, carry, info = actor.act(carry, states, k)
-            if traced_qpos:
-                new, qpos = jax.vmap(env.step_with_trace)(states, action)
-            else:
-                new, qpos = jax.vmap(env._step)(states, action), None
-            graphs = info.get("graphs", jnp.zeros((batch, rounds, env.n_agents, env.n_agents)))
-            live = ~finished
-            dens = graph_density(graphs, states.alive)
-            dens_sum = dens_sum + dens * live[:, None]
-            steps = steps + live
-            keep = finished
-            new = jax.tree.map(lambda old, nw: jnp.where(keep.reshape((-1,) + (1,) * (nw.ndim - 1)), old, nw), states, new)
-            finished = finished | new.done
-            out = {}
-            if record:
-                out = {"graphs": graphs * live[:, None, None, None], "alive": states.alive & live[:, None]}
-                if qpos is not None:
-                    out["qpos"] = jnp.where(live[:, None, None], qpos, new.physics.qpos[:, None])
-                for name in ("first_arrival", "ball_touched", "n_arrived"):
-                    if name in new.metrics:
-                        out[name] = new.metrics[name]
-                if hasattr(env, "prey_position"):
-                    out["prey"] = jax.vmap(env.prey_position)(new)
-            return (new, carry, finished, dens_sum, steps), out
-
-        init = (states, carry, jnp.zeros(batch, bool), jnp.zeros((batch, rounds)), jnp.zeros(batch))
-        (states, _, finished, dens_sum, steps), trace = jax.lax.scan(body, init, jax.random.split(k_run, T))
-        density = dens_sum / jnp.maximum(steps, 1)[:, None]
-        return states.metrics, density, steps, trace
-
-    wave = jax.jit(wave)
-    keys = jax.random.split(jax.random.key(seed), waves)
-    parts = []
-    iterator = range(waves)
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(iterator, desc=f"eval {env.name}", unit="wave")
-    for w in iterator:
-        parts.append(jax.device_get(wave(keys[w])))
-    metrics = {k: np.concatenate([p[0][k] for p in parts])[:n_episodes] for k in parts[0][0]}
-    density = np.concatenate([p[1] for p in parts])[:n_episodes]
-    lengths = np.concatenate([p[2] for p in parts])[:n_episodes]
-    res = EpisodeResults(metrics=metrics, density=density, lengths=lengths)
-    if record:
-        def cat(name):
-            return np.concatenate([np.swapaxes(p[3][name], 0, 1) for p in parts])[:n_episodes]
-
-        res.graphs = cat("graphs")
-        res.alive = cat("alive")
-        if traced_qpos:
-            q = cat("qpos")  # [E, T, decision_every, nq]
-            res.qpos = q.reshape(q.shape[0], -1, q.shape[-1])
-        for name in parts[0][3]:
-            if name not in ("graphs", "alive", "qpos"):
-                res.extras[name] = cat(name)
-    return res
-
+from magic_mj.acting import EpisodeResults, graph_density, run_episodes  # noqa: F401  (public here too)
 
 # --- statistics: the marl-eval / rliable protocol ------------------------------------------------
 
@@ -249,15 +130,15 @@ def evaluate_run(
     import json
     import pathlib
 
-    from magic_mj import runs
-    from magic_mj.learn import checkpoint as ckpt_lib
+    from magic_mj import fileio, runs
 
-    if episodes < 1 or seeds < 1:
-        raise ValueError("episodes and seeds must be >= 1")
+    for name, value in (("episodes", episodes), ("seeds", seeds), ("batch", batch)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"--{name} must be an integer >= 1, got {value!r}")
     if mode not in ("both", "deterministic", "stochastic"):
         raise ValueError(f"unknown mode {mode!r}; choose both, deterministic or stochastic")
     if out is not None:
-        ckpt_lib.ensure_writable_dir(pathlib.Path(out).parent if pathlib.Path(out).suffix else out)
+        fileio.ensure_writable_dir(pathlib.Path(out).parent if pathlib.Path(out).suffix else out)
     env, algo, make_actor = runs.policy_source(policy, run, task, **(task_overrides or {}))
     if policy == "run":
         modes = ("deterministic", "stochastic") if mode == "both" else (mode,)
@@ -270,10 +151,10 @@ def evaluate_run(
         path = pathlib.Path(out)
         if not path.suffix:
             path = path / "eval.json"
-        ckpt_lib.atomic_write_text(path, json.dumps(summary, indent=2))
+        fileio.atomic_write_text(path, json.dumps(summary, indent=2))
         m0 = next(iter(per_seed))
         me = marl_eval_json("magic_mj", env.name, algo.replace(",", "_"), per_seed[m0])
-        ckpt_lib.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), json.dumps(me))
+        fileio.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), json.dumps(me))
     return summary
 
 

@@ -1,19 +1,16 @@
-"""Replay recorded episodes through MuJoCo's offscreen renderer and write them as MP4 or GIF.
+"""Replay recorded episodes through MuJoCo's offscreen renderer, and render them to a video file.
 
 A `Recording` holds one episode on the host: the qpos of every control step, and optionally the
 communication graphs of the policy, per-step text (score, steps) and pursuit overlays. An
-`EpisodeRenderer` sets each qpos into a CPU `MjData`, runs `mj_forward`, lets MuJoCo build the
-scene for a named camera and then appends user geoms to `renderer.scene` before `render()`:
+`EpisodeRenderer` sets each qpos into a CPU `MjData`, computes positions and cameras
+(`mj_kinematics`, `mj_camlight`; a replay needs no dynamics), lets MuJoCo build the scene for a
+named camera, adds the overlays (`magic_mj.overlays`: communication arrows, trails, pursuit rings,
+the text strip above the 3-D view) and renders. `render_episodes` writes one episode, or K tiled,
+with `magic_mj.media` (MP4 / GIF writing, tiling; its names are re-exported here).
 
-- communication edges as 3-D arrows from sender to receiver robot (arrowhead at the receiver),
-  one colour per round (`ROUND_RGBA`), shaft width and opacity growing with the edge weight, each
-  round offset sideways (to the right of its direction) so rounds and the two directions of a
-  pair never overlap; being scene geoms they are correct under every camera;
-- optional trails (recent robot and ball positions as small fading discs on the floor);
-- pursuit overlays: a vision ring around each blue robot and the prey as a green disc.
-
-A text strip (task, time in s, per-step text fields, a legend of round colours) is drawn with
-PIL *above* the 3-D view, so it never covers the arena; the frame keeps the requested size.
+Speed: on a CPU (Mesa llvmpipe) the rasterizer dominates. The default `quality="fast"` renders
+without multisampling and with coarser tessellation of curved geoms, and vision rings are GL lines
+(a ring of 48 capsules per robot cost more than the whole scene); docs/physics.md gives frames/s.
 
 Headless GL: MuJoCo picks its OpenGL backend from MUJOCO_GL once, when `mujoco` is first
 imported. This module therefore imports `mujoco` lazily (importing it has no side effects) and
@@ -21,10 +18,9 @@ offers `ensure_headless_gl()`, which a command line entry point calls before any
 `mujoco`.
 
 Frame rate: a Recording carries one frame per control step (`dt` = `robot.CONTROL_DT` = 0.033 s,
-also when the policy decides only every k control steps), so the default video rate is
-1 / 0.033 = 30.303 fps (`DEFAULT_FPS`, rounded to 3 decimals; ffmpeg stores it as the rational
-30303/1000) and video time is real time. GIF delays come in 10 ms units; `write_video` alternates
-30 and 40 ms delays so that a GIF also plays in real time on average.
+also when the policy decides only every k control steps), so the default video rate is real time,
+1 / 0.033 = 30.303 fps (`DEFAULT_FPS`); with `stride` k every k-th control step is rendered and the
+video plays at 1 / (k dt), still real time.
 """
 
 from __future__ import annotations
@@ -33,59 +29,38 @@ import dataclasses
 import math
 import os
 import sys
-import tempfile
 import warnings
 import weakref
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from magic_mj import robot
+from magic_mj import overlays, robot
+from magic_mj.media import (  # noqa: F401  (the video side, re-exported for older callers)
+    DEFAULT_FPS,
+    VIDEO_FORMATS,
+    OutputPathError,
+    check_writable,
+    grid_shape,
+    tile,
+    tile_frame,
+    video_format,
+    write_video,
+)
+
+QUALITIES = ("fast", "full")
+
+_ARENA_MARGIN = 0.06
+"""m around robot.ARENA_BOUNDS that the fitted top view keeps visible (walls, goal boxes)."""
+
+ROUND_RGBA = overlays.ROUND_RGBA
 
 if TYPE_CHECKING:
     import mujoco
 
     from magic_mj.scene import Scene
-
-DEFAULT_FPS = round(1.0 / robot.CONTROL_DT, 3)
-"""Video frames per second for one frame per control step: 30.303 (real time)."""
-
-ROUND_RGBA = (
-    (1.00, 0.80, 0.00, 1.0),  # round 1: yellow
-    (0.65, 0.10, 0.90, 1.0),  # round 2: purple
-    (0.00, 0.80, 0.80, 1.0),  # round 3: cyan
-    (0.15, 0.15, 0.15, 1.0),  # round 4: near black
-    (1.00, 0.40, 0.70, 1.0),  # round 5: pink
-)
-"""Edge colour of each communication round (cycled beyond 5); none is a team, ball or prey colour."""
-
-VIDEO_FORMATS = ("mp4", "gif")
-
-_EDGE_Z = 0.085
-"""m, height of round 1's arrows: above the robots' shells (0.07) and noses (0.076)."""
-_EDGE_DZ = 0.004
-"""m, extra height per round so later rounds are drawn on top."""
-_EDGE_WIDTH = (0.003, 0.009)
-"""m, arrow capsule radius at weight 0 and 1."""
-_HEAD_LENGTH = 0.06
-"""m, length of the two barbs of an arrowhead."""
-_HEAD_ANGLE = math.radians(28)
-"""Angle between a barb and the shaft: the head spreads 0.028 m to each side."""
-_EDGE_OFFSET = (0.02, 0.03)
-"""m, sideways offset of round 1 and the step per round: opposite directions of a pair (0.04 m
-apart) and successive rounds (0.03 m) sit side by side, a head clear of the neighbouring shaft."""
-_ROBOT_RADIUS = robot.ROBOT_DIAMETER / 2
-_ARENA_MARGIN = 0.06
-"""m around robot.ARENA_BOUNDS that the fitted top view keeps visible (walls, goal boxes)."""
-_TRAIL_RADIUS = 0.008
-_RING_SEGMENTS = 48
-_RING_RADIUS = 0.003
-
-
-class OutputPathError(OSError):
-    """The video output path cannot be written (missing directory, a directory, no permission)."""
 
 
 # --- headless GL ---------------------------------------------------------------------------------
@@ -275,13 +250,6 @@ def _fit_top_fovy(model: mujoco.MjModel, cam: int, aspect: float) -> float | Non
     return math.degrees(2 * math.atan(max(half_y, half_x / aspect) / pos[2]))
 
 
-def _rgba(rgba, alpha: float | None = None) -> np.ndarray:
-    out = np.asarray(rgba, np.float32).copy()
-    if alpha is not None:
-        out[3] = alpha
-    return out
-
-
 class EpisodeRenderer:
     """Replays `Recording`s of one scene through `mujoco.Renderer` into uint8 RGB frames.
 
@@ -298,6 +266,10 @@ class EpisodeRenderer:
       fit_top: widen a straight-down camera's fov (never narrow it) so the whole arena fits the
         view's aspect ratio (the asset's "top" camera is framed for 16:9).
       edge_threshold: edges of weight below this are not drawn.
+      quality: "fast" (default) renders without multisampling and with coarser tessellation of
+        curved geoms (12 slices, 6 stacks), about 3-10x faster on a CPU renderer (Mesa llvmpipe)
+        at a small cost in edge smoothness; "full" keeps the model's visual settings (4x MSAA,
+        28 x 16 tessellation).
     """
 
     def __init__(
@@ -313,8 +285,12 @@ class EpisodeRenderer:
         trail_length: int = 30,
         fit_top: bool = True,
         edge_threshold: float = 0.05,
+        quality: str = "fast",
     ):
         import mujoco
+
+        if quality not in QUALITIES:
+            raise ValueError(f"unknown render quality {quality!r}; choose one of {QUALITIES}")
 
         self.scene = scene
         self.width, self.height = int(width), int(height)
@@ -338,6 +314,12 @@ class EpisodeRenderer:
                 model.cam_fovy[self._cam] = fovy
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.view_height)
+        if quality == "fast":
+            # What a CPU rasterizer pays for (measured in docs/physics.md's render section).
+            model.vis.quality.offsamples = 0
+            model.vis.quality.numslices = min(int(model.vis.quality.numslices), 12)
+            model.vis.quality.numstacks = min(int(model.vis.quality.numstacks), 6)
+        self.quality = quality
         self.model = model
         self.data = mujoco.MjData(model)
         try:
@@ -351,10 +333,8 @@ class EpisodeRenderer:
         # Renderer.close needs still exist (a plain __del__ then prints a TypeError).
         self._finalizer = weakref.finalize(self, self._renderer.close)
         self._option = mujoco.MjvOption()
-        self._font = None
-        self._robot_adr = np.asarray(scene.robot_qpos_adr)
-        self._ball_adr = int(scene.ball_qpos_adr)
-        self._team = np.asarray(scene.team)
+        self._overlays = overlays.SceneOverlays(scene)
+        self._strip = overlays.TextStrip(self.width, self.strip_height) if text else None
 
     # context management ---------------------------------------------------------------------------
     def close(self) -> None:
@@ -374,167 +354,6 @@ class EpisodeRenderer:
         u, v = project_to_pixels(self.model, self.data, self.camera, xyz, self.width, self.view_height)
         return u, v + self.strip_height
 
-    def _robot_xy(self, qpos: np.ndarray) -> np.ndarray:
-        """[..., n_robots, 2] robot positions from qpos [..., nq] (planar x, y or free joint x, y)."""
-        return np.stack([qpos[..., self._robot_adr], qpos[..., self._robot_adr + 1]], axis=-1)
-
-    def _new_geom(self, scn: mujoco.MjvScene):
-        if scn.ngeom >= scn.maxgeom:
-            return None
-        geom = scn.geoms[scn.ngeom]
-        scn.ngeom += 1
-        return geom
-
-    def _add_connector(self, scn, kind: int, width: float, p0, p1, rgba, emission: float = 0.0) -> None:
-        import mujoco
-
-        geom = self._new_geom(scn)
-        if geom is None:
-            return
-        mujoco.mjv_initGeom(geom, kind, np.zeros(3), np.zeros(3), np.eye(3).reshape(-1), _rgba(rgba))
-        mujoco.mjv_connector(geom, kind, width, np.asarray(p0, np.float64), np.asarray(p1, np.float64))
-        geom.emission = emission
-        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
-
-    def _add_disc(self, scn, xy, radius: float, z: float, rgba, half_height: float = 0.001) -> None:
-        import mujoco
-
-        geom = self._new_geom(scn)
-        if geom is None:
-            return
-        mujoco.mjv_initGeom(
-            geom,
-            mujoco.mjtGeom.mjGEOM_CYLINDER,
-            np.array([radius, half_height, 0.0]),
-            np.array([xy[0], xy[1], z]),
-            np.eye(3).reshape(-1),
-            _rgba(rgba),
-        )
-        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
-
-    def _draw_edges(self, scn, rec: Recording, t: int, robot_xy: np.ndarray) -> None:
-        robots = rec.robot_of_agent()
-        n_robots = robot_xy.shape[0]
-        for rnd in range(rec.n_rounds):
-            g = rec.graphs[t, rnd]
-            color = ROUND_RGBA[rnd % len(ROUND_RGBA)]
-            z = _EDGE_Z + _EDGE_DZ * rnd
-            offset = _EDGE_OFFSET[0] + _EDGE_OFFSET[1] * rnd
-            recv, send = np.nonzero(g >= self.edge_threshold)
-            for i, j in zip(recv.tolist(), send.tolist(), strict=True):
-                ri, rj = int(robots[i]), int(robots[j])
-                if i == j or ri < 0 or rj < 0 or ri >= n_robots or rj >= n_robots or ri == rj:
-                    continue
-                w = float(np.clip(g[i, j], 0.0, 1.0))
-                a, b = robot_xy[rj], robot_xy[ri]  # sender -> receiver
-                d = b - a
-                dist = float(np.hypot(*d))
-                if dist < 1e-6:
-                    continue
-                u = d / dist
-                # Start at the sender's rim and end the head at the receiver's rim; robots that
-                # almost touch get a short arrow between their centres instead.
-                trim = _ROBOT_RADIUS if dist > 2 * _ROBOT_RADIUS + 0.03 else 0.25 * dist
-                side = np.array([u[1], -u[0]]) * offset  # to the right of the direction
-                p0 = np.r_[a + u * trim + side, z]
-                p1 = np.r_[b - u * trim + side, z]
-                width = _EDGE_WIDTH[0] + (_EDGE_WIDTH[1] - _EDGE_WIDTH[0]) * w
-                self._add_arrow(scn, p0, p1, width, _rgba(color, 0.35 + 0.65 * w))
-
-    def _add_arrow(self, scn, p0: np.ndarray, p1: np.ndarray, width: float, rgba: np.ndarray) -> None:
-        """A horizontal arrow from p0 to p1 (xyz): a capsule shaft and a chevron head of two capsule
-        barbs at p1. Built from capsules because MuJoCo 4.0.1 draws an mjGEOM_ARROW connector at
-        half its from-to length, and capsules keep one look under every camera."""
-        import mujoco
-
-        capsule = mujoco.mjtGeom.mjGEOM_CAPSULE
-        d = p1[:2] - p0[:2]
-        length = float(np.hypot(*d))
-        u = d / length
-        head = min(_HEAD_LENGTH, 0.5 * length)
-        self._add_connector(scn, capsule, width, p0, p1, rgba, emission=0.5)
-        c, s = math.cos(_HEAD_ANGLE), math.sin(_HEAD_ANGLE)
-        for sign in (1.0, -1.0):
-            back = np.array([-(c * u[0] - sign * s * u[1]), -(sign * s * u[0] + c * u[1])]) * head
-            self._add_connector(scn, capsule, width, p1, np.r_[p1[:2] + back, p1[2]], rgba, emission=0.5)
-
-    def _draw_trails(self, scn, rec: Recording, t: int) -> None:
-        from magic_mj.scene import BALL_RGBA, TEAM_RGBA
-
-        lo = max(0, t - self.trail_length)
-        if lo == t:
-            return
-        hist = rec.qpos[lo:t]  # [k, nq], oldest first
-        xy = self._robot_xy(hist)  # [k, n_robots, 2]
-        fade = np.linspace(0.15, 0.6, hist.shape[0])
-        colors = [TEAM_RGBA["blue"], TEAM_RGBA["red"]]
-        for r in range(xy.shape[1]):
-            for k in range(hist.shape[0]):
-                self._add_disc(scn, xy[k, r], _TRAIL_RADIUS, 0.002, _rgba(colors[self._team[r]], fade[k]))
-        if self._ball_adr >= 0:
-            bxy = hist[:, self._ball_adr : self._ball_adr + 2]
-            for k in range(hist.shape[0]):
-                self._add_disc(scn, bxy[k], 0.6 * _TRAIL_RADIUS, 0.002, _rgba(BALL_RGBA, fade[k]))
-
-    def _draw_pursuit(self, scn, rec: Recording, t: int, robot_xy: np.ndarray) -> None:
-        import mujoco
-
-        from magic_mj.scene import PREY_RGBA, TEAM_RGBA
-
-        if rec.vision_radius is not None:
-            rad = float(rec.vision_radius)
-            ang = np.linspace(0, 2 * np.pi, _RING_SEGMENTS + 1)
-            ring = np.stack([np.cos(ang), np.sin(ang)], 1) * rad  # [segments + 1, 2]
-            for r in np.nonzero(self._team == 0)[0]:
-                c = robot_xy[r]
-                self._add_disc(scn, c, rad, 0.0015, _rgba(TEAM_RGBA["blue"], 0.08))
-                for k in range(_RING_SEGMENTS):
-                    self._add_connector(
-                        scn,
-                        mujoco.mjtGeom.mjGEOM_CAPSULE,
-                        _RING_RADIUS,
-                        np.r_[c + ring[k], 0.003],
-                        np.r_[c + ring[k + 1], 0.003],
-                        _rgba(TEAM_RGBA["blue"], 0.7),
-                    )
-        if rec.prey_xy is not None:
-            self._add_disc(scn, rec.prey_xy[t], _ROBOT_RADIUS, 0.004, PREY_RGBA, half_height=0.004)
-
-    # text -----------------------------------------------------------------------------------------
-    def _text_line(self, rec: Recording, t: int) -> str:
-        parts = [rec.task] if rec.task else []
-        parts.append(f"t = {t * rec.dt:6.2f} s")
-        for name, values in rec.text.items():
-            parts.append(f"{name} {_format_value(values[t])}")
-        return "   ".join(parts)
-
-    def _draw_strip(self, frame: np.ndarray, rec: Recording, t: int) -> None:
-        from PIL import Image, ImageDraw, ImageFont
-
-        if self._font is None:
-            try:
-                self._font = ImageFont.load_default(size=max(8, int(self.strip_height * 0.7)))
-            except (TypeError, OSError):  # Pillow without FreeType: the fixed bitmap font
-                self._font = ImageFont.load_default()
-        h = self.strip_height
-        strip = Image.new("RGB", (self.width, h), (28, 28, 32))
-        draw = ImageDraw.Draw(strip)
-        pad = max(2, h // 6)
-        draw.text((pad, h / 2), self._text_line(rec, t), fill=(240, 240, 240), font=self._font, anchor="lm")
-        if self.edges and rec.n_rounds:
-            # Legend, right-aligned: a swatch per round in its edge colour.
-            x = self.width - pad
-            for rnd in reversed(range(rec.n_rounds)):
-                label = f"r{rnd + 1}"
-                x -= int(draw.textlength(label, font=self._font))
-                draw.text((x, h / 2), label, fill=(240, 240, 240), font=self._font, anchor="lm")
-                sw = h // 2
-                x -= sw + 2
-                rgb = tuple(int(255 * c) for c in ROUND_RGBA[rnd % len(ROUND_RGBA)][:3])
-                draw.rectangle([x, (h - sw) // 2, x + sw, (h + sw) // 2], fill=rgb)
-                x -= pad
-        frame[:h] = np.asarray(strip)
-
     # rendering ------------------------------------------------------------------------------------
     def _check(self, rec: Recording) -> None:
         if rec.qpos.shape[1] != self.model.nq:
@@ -551,22 +370,18 @@ class EpisodeRenderer:
 
         self._check(rec)
         self.data.qpos[:] = rec.qpos[t]
-        mujoco.mj_forward(self.model, self.data)
+        # Positions and cameras are all a replay needs: no collision detection or dynamics.
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
         self._renderer.update_scene(self.data, camera=self._cam, scene_option=self._option)
-        scn = self._renderer.scene
-        robot_xy = self._robot_xy(rec.qpos[t])
-        if self.trails:
-            self._draw_trails(scn, rec, t)
-        if rec.vision_radius is not None or rec.prey_xy is not None:
-            self._draw_pursuit(scn, rec, t, robot_xy)
-        if self.edges and rec.graphs is not None:
-            self._draw_edges(scn, rec, t, robot_xy)
+        self._overlays.draw(self._renderer.scene, rec, t, self.trails, self.edges, self.trail_length,
+                            self.edge_threshold)  # fmt: skip
         view = self._renderer.render()
-        if not self.text:
+        if self._strip is None:
             return view
         frame = np.empty((self.height, self.width, 3), np.uint8)
         frame[self.strip_height :] = view
-        self._draw_strip(frame, rec, t)
+        self._strip.draw(frame, rec, t, legend=self.edges)
         return frame
 
     def iter_frames(self, rec: Recording, stride: int = 1, progress: bool = False) -> Iterator[np.ndarray]:
@@ -592,19 +407,6 @@ def _copy_model(model: mujoco.MjModel) -> mujoco.MjModel:
     return copy.copy(model)
 
 
-def _format_value(value) -> str:
-    arr = np.asarray(value)
-    if arr.ndim == 0:
-        return _format_scalar(arr.item())
-    return "-".join(_format_scalar(v) for v in arr.reshape(-1).tolist())
-
-
-def _format_scalar(v) -> str:
-    if isinstance(v, float):
-        return str(int(v)) if v.is_integer() else f"{v:.3g}"
-    return str(v)
-
-
 class _NoBar:
     def update(self, n: int) -> None:
         pass
@@ -619,188 +421,6 @@ def _progress(total: int, enabled: bool, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="frame")
-
-
-# --- tiling --------------------------------------------------------------------------------------
-
-
-def grid_shape(k: int) -> tuple[int, int]:
-    """(rows, cols) of a near-square grid for k tiles: cols = ceil(sqrt(k)), rows = ceil(k / cols)."""
-    if k < 1:
-        raise ValueError(f"need at least one tile, got {k}")
-    cols = math.ceil(math.sqrt(k))
-    return math.ceil(k / cols), cols
-
-
-def tile(frames_list: Sequence[np.ndarray], gap: int = 0) -> np.ndarray:
-    """Put K episodes side by side in one video.
-
-    frames_list: K arrays [T_k, H, W, 3] of one frame size. Shorter episodes hold their last
-    frame; empty grid cells and the `gap`-pixel separators are black.
-    Returns [max T_k, rows * H + (rows - 1) gap, cols * W + (cols - 1) gap, 3].
-    """
-    if not frames_list:
-        raise ValueError("tile() needs at least one episode")
-    shapes = {tuple(f.shape[1:]) for f in frames_list}
-    if len(shapes) != 1:
-        raise ValueError(f"all episodes must have one frame size, got {sorted(shapes)}")
-    h, w, c = shapes.pop()
-    rows, cols = grid_shape(len(frames_list))
-    t_max = max(f.shape[0] for f in frames_list)
-    out = np.zeros((t_max, rows * h + (rows - 1) * gap, cols * w + (cols - 1) * gap, c), frames_list[0].dtype)
-    for k, frames in enumerate(frames_list):
-        r, col = divmod(k, cols)
-        y, x = r * (h + gap), col * (w + gap)
-        n = frames.shape[0]
-        out[:n, y : y + h, x : x + w] = frames
-        out[n:, y : y + h, x : x + w] = frames[-1]
-    return out
-
-
-# --- video files ---------------------------------------------------------------------------------
-
-
-def video_format(path: str | os.PathLike, fmt: str | None = None) -> str:
-    """'mp4' or 'gif': `fmt` if given, else the path's suffix; anything else is a ValueError."""
-    kind = (fmt or Path(path).suffix.lstrip(".")).lower()
-    if kind not in VIDEO_FORMATS:
-        raise ValueError(
-            f"cannot tell the video format of {str(path)!r}; use a .mp4 or .gif path or fmt='mp4'|'gif'"
-        )
-    return kind
-
-
-def check_writable(path: str | os.PathLike, fmt: str | None = None, make_parents: bool = False) -> Path:
-    """Fail fast, before any rendering, if a video cannot be written to `path`; return it as a Path.
-
-    Raises OutputPathError (an OSError) naming the path when its directory is missing (unless
-    `make_parents`), is not a directory, or refuses a new file, or when the path is a directory;
-    ValueError when the format is neither mp4 nor gif. Writability is tested by creating and
-    removing a temporary file there (permission bits alone mislead, e.g. for root).
-    """
-    p = Path(path).expanduser()
-    video_format(p, fmt)
-    if p.is_dir():
-        raise OutputPathError(f"cannot write video to {str(p)!r}: it is a directory")
-    parent = p.parent
-    if make_parents and not parent.exists():
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise OutputPathError(
-                f"cannot write video to {str(p)!r}: cannot create {str(parent)!r}: {err}"
-            ) from None
-    if not parent.is_dir():
-        what = "does not exist" if not parent.exists() else "is not a directory"
-        raise OutputPathError(f"cannot write video to {str(p)!r}: the directory {str(parent)!r} {what}")
-    try:
-        fd, probe = tempfile.mkstemp(dir=parent, prefix=f".{p.name}.", suffix=".probe")
-    except OSError as err:
-        raise OutputPathError(f"cannot write video to {str(p)!r}: {err.strerror or err}") from None
-    os.close(fd)
-    os.unlink(probe)
-    if p.exists() and not os.access(p, os.W_OK):
-        raise OutputPathError(f"cannot write video to {str(p)!r}: the existing file is not writable")
-    return p
-
-
-def _even(frame: np.ndarray) -> np.ndarray:
-    """Pad a frame by one edge row/column where needed: h264 with yuv420p needs even sizes."""
-    h, w = frame.shape[:2]
-    if h % 2 == 0 and w % 2 == 0:
-        return frame
-    return np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-
-
-def _gif_durations(n: int, fps: float) -> list[int]:
-    """Per-frame GIF delays in ms, multiples of 10 ms, whose running sum tracks n / fps."""
-    ends = np.round(np.arange(1, n + 1) * 100.0 / fps) * 10  # frame end times, rounded to 10 ms
-    durations = np.diff(np.r_[0.0, ends]).astype(int)
-    return np.maximum(durations, 10).tolist()
-
-
-def write_video(
-    path: str | os.PathLike,
-    frames: np.ndarray | Iterable[np.ndarray],
-    fps: float = DEFAULT_FPS,
-    fmt: str | None = None,
-    crf: int = 20,
-) -> Path:
-    """Write uint8 RGB frames ([T, H, W, 3] or an iterable of [H, W, 3]) as an MP4 or a GIF.
-
-    MP4: h264, yuv420p, odd sizes padded by one edge pixel, through mediapy with imageio-ffmpeg's
-    ffmpeg binary (no system ffmpeg needed); frames may stream from a generator. GIF: Pillow,
-    adaptive palette, looping, delays that keep real time on average. The file appears
-    atomically: it is written to a temporary file in the same directory and then `os.replace`d.
-    """
-    p = check_writable(path, fmt)
-    kind = video_format(p, fmt)
-    if not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps}")
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=f".tmp.{kind}")
-    os.close(fd)
-    try:
-        frames_iter = (np.asarray(f, np.uint8) for f in frames)
-        if kind == "mp4":
-            import imageio_ffmpeg
-            import mediapy
-
-            mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
-            n = _write_mp4(tmp, frames_iter, fps, crf)
-        else:
-            n = _write_gif(tmp, frames_iter, fps)
-        if n == 0:
-            raise ValueError(f"no frames to write to {str(p)!r}")
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a video is meant to be shared
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return p
-
-
-def _write_mp4(tmp: str, frames: Iterator[np.ndarray], fps: float, crf: int) -> int:
-    import mediapy
-
-    count = 0
-
-    def counted():
-        nonlocal count
-        for f in frames:
-            count += 1
-            yield _even(f)
-
-    gen = counted()
-    try:
-        first = next(gen)
-    except StopIteration:
-        return 0
-    with mediapy.VideoWriter(
-        tmp, first.shape[:2], fps=fps, codec="h264", crf=crf, encoded_format="yuv420p"
-    ) as w:
-        w.add_image(first)
-        for f in gen:
-            w.add_image(f)
-    return count
-
-
-def _write_gif(tmp: str, frames: Iterator[np.ndarray], fps: float) -> int:
-    from PIL import Image
-
-    images = [Image.fromarray(f) for f in frames]
-    if not images:
-        return 0
-    images[0].save(
-        tmp,
-        format="GIF",
-        save_all=True,
-        append_images=images[1:],
-        duration=_gif_durations(len(images), fps),
-        loop=0,
-        optimize=False,
-    )
-    return len(images)
 
 
 # --- one call: episodes -> video -----------------------------------------------------------------
@@ -833,5 +453,28 @@ def render_episodes(
     with EpisodeRenderer(scene, width=width, height=height, camera=camera, **renderer_kwargs) as r:
         if len(recs) == 1:
             return write_video(p, r.iter_frames(recs[0], stride, progress), fps=fps, fmt=fmt)
-        frames = tile([r.render(rec, stride, progress) for rec in recs], gap=gap)
-    return write_video(p, frames, fps=fps, fmt=fmt)
+        return write_video(p, _tiled_frames(r, recs, stride, gap, progress), fps=fps, fmt=fmt)
+
+
+def _tiled_frames(r: EpisodeRenderer, recs: Sequence[Recording], stride: int, gap: int, progress: bool):
+    """Tiled frames, one at a time (memory of one frame per episode, not of whole episodes); an
+    episode that has ended holds its last frame, rendered once."""
+    for rec in recs:
+        r._check(rec)
+    n_out = max(-(-len(rec) // stride) for rec in recs)
+    last: dict[int, np.ndarray] = {}
+    bar = _progress(n_out, progress, f"render {len(recs)} x {recs[0].task or 'episode'}")
+    try:
+        for i in range(n_out):
+            tiles = []
+            for k, rec in enumerate(recs):
+                if i * stride < len(rec):
+                    tiles.append(r.render_frame(rec, i * stride))
+                else:
+                    if k not in last:
+                        last[k] = r.render_frame(rec, ((len(rec) - 1) // stride) * stride)
+                    tiles.append(last[k])
+            yield tile_frame(tiles, gap)
+            bar.update(1)
+    finally:
+        bar.close()

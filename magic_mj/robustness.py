@@ -18,8 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from magic_mj import actors, evaluate, randomize, runs
-from magic_mj.learn.checkpoint import atomic_write_bytes, atomic_write_text
+from magic_mj import acting, evaluate, fileio, randomize, runs
 
 
 def _mean_ci(values: np.ndarray) -> dict[str, float]:
@@ -36,7 +35,10 @@ def sweep(
     out: str | None = "robustness.png",
     batch: int = 256,
     seed: int = 0,
+    task_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """Success (mean, 95% interval), feasibility and steps taken of every run at every level
+    (`task_overrides` apply at every level)."""
     field = randomize.resolve(param)
     # One perturbation per level, each validated before any work.
     perturbations = [randomize.with_level(randomize.DomainRandomization(), field, level) for level in levels]
@@ -47,15 +49,17 @@ def sweep(
         base = runs.load_run(run)  # its policy and parameters serve every level
         curve = []
         for level, dr in zip(levels, perturbations, strict=True):
-            over = {} if fidelity is None else {"fidelity": fidelity}
-            link_fn, msg_noise = None, 0.0
+            over = dict(task_overrides or {}) | ({} if fidelity is None else {"fidelity": fidelity})
+            messages = {}
             if field in ("message_dropout", "message_noise"):  # policy-side: the env stays nominal
-                link_fn, msg_noise = randomize.link_mask_fn(dr), dr.message_noise
+                messages[field] = getattr(dr, field)
             else:
                 over[field] = getattr(dr, field)
-            env = runs.build_env(runs.with_task(base.recipe, **over))
-            actor = actors.policy_actor(base.policy, base.params, env, link_mask_fn=link_fn, message_noise=msg_noise)
-            res = evaluate.run_episodes(env, actor, episodes, batch=batch, seed=seed)
+            # The same assembly as training and eval; message dropout / noise act on the policy.
+            exp = runs.assemble(runs.with_task(base.recipe, **over), **messages)
+            actor = acting.policy_actor(base.policy, base.params, exp.env, link_mask_fn=exp.link_mask_fn,
+                                        message_noise=exp.message_noise)  # fmt: skip
+            res = acting.run_episodes(exp.env, actor, episodes, batch=batch, seed=seed)
             entry = {"level": level, "success": _mean_ci(res.metrics["success"])}
             if "control_steps" in res.metrics:
                 entry["feasibility"] = evaluate.feasibility_rates(res.metrics)
@@ -65,24 +69,15 @@ def sweep(
     if out is not None:
         path = pathlib.Path(out)
         _plot(result, path, fidelity)
-        atomic_write_text(path.with_suffix(".json"), json.dumps(result, indent=2))
+        fileio.atomic_write_text(path.with_suffix(".json"), json.dumps(result, indent=2))
         result["files"] = {"plot": str(path), "json": str(path.with_suffix(".json"))}
     return result
 
 
 def _check_png(out: str) -> None:
-    path = pathlib.Path(out)
-    if path.suffix.lower() != ".png":
+    if pathlib.Path(out).suffix.lower() != ".png":
         raise ValueError(f"the robustness plot is a PNG; got {out!r}")
-    parent = path.parent if str(path.parent) else pathlib.Path(".")
-    if not parent.is_dir():
-        raise OSError(f"cannot write {out!r}: directory {str(parent)!r} does not exist")
-    probe = parent / f".{path.name}.probe"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise OSError(f"cannot write {out!r}: {e}") from e
+    fileio.check_writable_file(out, "the robustness plot")
 
 
 def _plot(result: dict[str, Any], path: pathlib.Path, fidelity: str | None) -> None:
@@ -111,4 +106,4 @@ def _plot(result: dict[str, Any], path: pathlib.Path, fidelity: str | None) -> N
     ax.legend(fontsize="small")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
-    atomic_write_bytes(path, buf.getvalue())
+    fileio.atomic_write_bytes(path, buf.getvalue())

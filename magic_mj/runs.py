@@ -1,10 +1,20 @@
-"""Experiment recipes and the runs they produce.
+"""Experiment recipes, their assembly into env + policy, and the run directories they produce.
 
 A recipe names everything needed to rebuild an experiment: the task and its overrides, the policy
 method, preset and overrides, and the `TrainConfig`. `train/*.toml` holds the named recipes; a run
-directory keeps its recipe in `recipe.json`, so evaluation and rendering rebuild env, policy and
-parameters from the directory alone (`load_run`). `export_policy` writes a small, self-contained
-copy (recipe + parameters) such as the pretrained demo policy shipped in `magic_mj/pretrained/`.
+directory keeps the recipe it ran in `recipe.json`, so evaluation and rendering rebuild env,
+policy and parameters from the directory alone (`load_run`).
+
+- `Recipe.from_dict` type-checks every value (`magic_mj.config`): a wrong type names the key, the
+  value and the expected type in one line.
+- `assemble(recipe)` is the one place an experiment is built: env, policy, and the policy-side
+  message perturbations of the task's `randomize` config (a link-mask function for message
+  dropout; message noise resolved into `recipe.train.message_noise`). Train, eval, render and
+  robustness all build through it, and the recipe it returns is the one that runs.
+- `export_policy` writes a small, self-contained copy (recipe + parameters) such as the
+  pretrained demo policy shipped in `magic_mj/pretrained/`.
+
+Run directories (what `magic-mj train` writes and checks) are `magic_mj.training_runs`.
 """
 
 from __future__ import annotations
@@ -13,11 +23,14 @@ import dataclasses
 import json
 import pathlib
 import tomllib
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from magic_mj.learn import checkpoint as ckpt_lib
+from magic_mj import config as config_lib
+from magic_mj import fileio
 
 POLICY_PRESETS = ("pp_medium", "pp_hard", "tj", "grf")
+RECIPE_KEYS = ("task", "task_overrides", "method", "policy_preset", "policy_overrides", "train")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,60 +57,93 @@ class Recipe:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Recipe:
-        from magic_mj.learn.train import TrainConfig
-
-        unknown = set(d) - {"task", "task_overrides", "method", "policy_preset", "policy_overrides", "train"}
+    def from_dict(cls, d: Mapping[str, Any]) -> Recipe:
+        """A recipe from a TOML/JSON table; ConfigError (one line) for unknown keys or wrong types."""
+        if not isinstance(d, Mapping):
+            raise config_lib.ConfigError(f"a recipe is a table of {', '.join(RECIPE_KEYS)}, got {d!r}")
+        unknown = sorted(set(d) - set(RECIPE_KEYS))
         if unknown:
-            raise ValueError(f"recipe has unknown keys {sorted(unknown)}")
-        train = d.get("train")
+            raise config_lib.ConfigError(f"recipe has unknown keys {unknown}; valid: {list(RECIPE_KEYS)}")
+        for key, kind in (("task_overrides", "table"), ("policy_overrides", "table"), ("train", "table")):
+            if d.get(key) is not None and not isinstance(d[key], Mapping):
+                raise config_lib.ConfigError(f"recipe: {key} = {d[key]!r}: expected a {kind}")
+        task = config_lib.coerce(d.get("task", "soccer-3v2"), str, "task", "recipe")
+        method = config_lib.coerce(d.get("method", "magic"), str, "method", "recipe")
+        preset = config_lib.coerce(d.get("policy_preset"), str | None, "policy_preset", "recipe")
         return cls(
-            task=d.get("task", "soccer-3v2"),
-            task_overrides=tuple(sorted(_freeze(d.get("task_overrides") or {}).items())),
-            method=d.get("method", "magic"),
-            policy_preset=d.get("policy_preset"),
-            policy_overrides=tuple(sorted(_freeze(d.get("policy_overrides") or {}).items())),
-            train=_train_from_partial(train, TrainConfig),
+            task=task,
+            task_overrides=_frozen_items(d.get("task_overrides")),
+            method=method,
+            policy_preset=preset,
+            policy_overrides=_frozen_items(d.get("policy_overrides")),
+            train=train_config(d.get("train")),
         )
 
 
-def _freeze(d: dict[str, Any]) -> dict[str, Any]:
-    """Lists from JSON/TOML become tuples, so configs stay hashable."""
-    return {k: tuple(_freeze_v(x) for x in v) if isinstance(v, list) else v for k, v in d.items()}
+def _frozen_items(d: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
+    """Sorted (key, value) pairs with lists as tuples, so recipes stay hashable."""
+    return tuple(sorted((str(k), _freeze(v)) for k, v in (d or {}).items()))
 
 
-def _freeze_v(v):
-    return tuple(v) if isinstance(v, list) else v
+def _freeze(v: Any) -> Any:
+    if isinstance(v, list | tuple):
+        return tuple(_freeze(x) for x in v)
+    if isinstance(v, Mapping):
+        return {k: _freeze(x) for k, x in v.items()}
+    return v
 
 
-def _train_from_partial(d: dict[str, Any] | None, cls):
-    """A TrainConfig from some (or all) of its fields: the learner's defaults, then the given ones."""
-    from magic_mj.learn.ppo import PPOConfig
+def train_config(d: Mapping[str, Any] | None):
+    """A TrainConfig from some (or all) of its fields, typed: the learner's defaults
+    (`TrainConfig.for_learner`), then the given values (nested `ppo` table included)."""
+    from magic_mj.learn.train import TrainConfig
 
     d = dict(d or {})
-    ppo = d.pop("ppo", None)
-    learner = d.pop("learner", "reinforce")
-    valid = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - valid)
-    if unknown:
-        raise ValueError(f"unknown training field(s) {unknown}; valid: {sorted(valid)}")
-    cfg = cls.for_learner(learner, **d)
-    if ppo:
-        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(PPOConfig(), **ppo))
+    learner = config_lib.coerce(d.pop("learner", "reinforce"), config_lib.field_types(TrainConfig)["learner"],
+                                "learner", "train")  # fmt: skip
+    cfg = config_lib.replace(TrainConfig.for_learner(learner), d, where="train")
+    _check_train(cfg)
     return cfg
 
 
-def load_recipe(path: str | pathlib.Path) -> Recipe:
-    """A recipe from a TOML file (train/*.toml) or JSON (recipe.json)."""
+def _check_train(cfg) -> None:
+    """What TrainConfig.__post_init__ does not check yet (listed for it in the lead's report)."""
+    checks = (
+        (cfg.seed >= 0, f"seed must be >= 0, got {cfg.seed}"),
+        (cfg.num_devices >= 0, f"num_devices must be >= 0 (0: all), got {cfg.num_devices}"),
+        (cfg.value_coeff >= 0 and cfg.entropy_coef >= 0, "value_coeff and entropy_coef must be >= 0"),
+        (cfg.message_noise >= 0, f"message_noise must be >= 0, got {cfg.message_noise}"),
+        (0 < cfg.rmsprop_decay < 1, f"rmsprop_decay must be in (0, 1), got {cfg.rmsprop_decay}"),
+        (cfg.rmsprop_eps > 0 and cfg.adam_eps > 0, "rmsprop_eps and adam_eps must be > 0"),
+    )
+    for ok, what in checks:
+        if not ok:
+            raise config_lib.ConfigError(f"train: {what}")
+
+
+def load_recipe_dict(path: str | pathlib.Path) -> dict[str, Any]:
+    """The raw table of a recipe file: TOML (train/*.toml) or JSON (recipe.json)."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no recipe file at {str(path)!r}")
     text = path.read_text()
     try:
         d = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a valid {'TOML' if path.suffix == '.toml' else 'JSON'} recipe: {e}") from e
-    return Recipe.from_dict(d)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        kind = "TOML" if path.suffix == ".toml" else "JSON"
+        raise config_lib.ConfigError(f"{path}: not a valid {kind} recipe: {' '.join(str(e).split())}") from e
+    if not isinstance(d, dict):
+        raise config_lib.ConfigError(f"{path}: a recipe is a table, got {type(d).__name__}")
+    return d
+
+
+def load_recipe(path: str | pathlib.Path) -> Recipe:
+    """A recipe from a TOML file (train/*.toml) or JSON (recipe.json)."""
+    path = pathlib.Path(path)
+    try:
+        return Recipe.from_dict(load_recipe_dict(path))
+    except config_lib.ConfigError as e:
+        raise config_lib.ConfigError(e.args[0] if str(path) in e.args[0] else f"{path}: {e}") from None
 
 
 def default_preset(task: str, method: str) -> str | None:
@@ -119,19 +165,21 @@ def build_env(recipe: Recipe):
 
 
 def build_policy(recipe: Recipe, env):
+    """The recipe's policy for `env`; policy overrides are type-checked against the method's config."""
     from magic_mj import policies
 
     preset = recipe.policy_preset or default_preset(recipe.task, recipe.method)
-    config = None
+    kwargs = dict(obs_size=env.obs_size, action_spec=env.action_spec)
     if preset is not None:
         if preset not in POLICY_PRESETS:
             raise ValueError(f"unknown policy preset {preset!r}; valid: {POLICY_PRESETS}")
         if recipe.method not in ("magic", "nocomm"):
             raise ValueError(f"policy presets are MAGIC configs; method {recipe.method!r} takes overrides only")
         config = getattr(policies, preset)()
-    return policies.make_policy(
-        recipe.method, config, obs_size=env.obs_size, action_spec=env.action_spec, **dict(recipe.policy_overrides)
-    )
+    else:
+        config = policies.make_policy(recipe.method, **kwargs).config  # the method's default config
+    config = config_lib.replace(config, dict(recipe.policy_overrides), where="policy")
+    return policies.make_policy(recipe.method, config, **kwargs)
 
 
 def with_task(recipe: Recipe, task: str | None = None, **task_overrides) -> Recipe:
@@ -139,7 +187,53 @@ def with_task(recipe: Recipe, task: str | None = None, **task_overrides) -> Reci
     if task is None and not task_overrides:
         return recipe
     merged = {**dict(recipe.task_overrides), **task_overrides}
-    return dataclasses.replace(recipe, task=task or recipe.task, task_overrides=tuple(sorted(merged.items())))
+    return dataclasses.replace(recipe, task=task or recipe.task, task_overrides=_frozen_items(merged))
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """What a recipe builds (`assemble`)."""
+
+    recipe: Recipe
+    """The recipe that runs (message noise resolved into `train.message_noise`)."""
+    env: Any
+    policy: Any
+    link_mask_fn: Callable | None
+    """(key, one env's state) -> [n, n] link mask for message dropout, or None."""
+    message_noise: float
+    """Std of the Gaussian noise on every message the policy sends, as the task sets it (what
+    evaluation applies; training uses `recipe.train.message_noise`, which includes it)."""
+
+
+def assemble(recipe: Recipe, message_dropout: float | None = None, message_noise: float | None = None) -> Experiment:
+    """Env, policy and message perturbations of `recipe`: the one place an experiment is built.
+
+    Message dropout and noise are task settings (`randomize` overrides) but act on the policy's
+    messages, so they are turned into a link-mask function and a message-noise level here;
+    a `train.message_noise` that disagrees with the task's is refused. `message_dropout` /
+    `message_noise` replace the task's levels (robustness sweeps, also for tasks without a
+    `randomize` config such as the grid worlds).
+    """
+    from magic_mj import randomize
+
+    env = build_env(recipe)
+    policy = build_policy(recipe, env)
+    dr = env.randomization
+    given = {k: v for k, v in (("message_dropout", message_dropout), ("message_noise", message_noise)) if v is not None}
+    dr = config_lib.replace(dr, given, where="messages")
+    train = recipe.train if recipe.train is not None else train_config(None)
+    if dr.message_noise > 0 and message_noise is None:
+        if train.message_noise not in (0.0, dr.message_noise):
+            raise config_lib.ConfigError(f"message_noise is {dr.message_noise} in the task overrides and "
+                                         f"{train.message_noise} in train; give one")  # fmt: skip
+        train = dataclasses.replace(train, message_noise=dr.message_noise)
+    return Experiment(
+        recipe=dataclasses.replace(recipe, train=train),
+        env=env,
+        policy=policy,
+        link_mask_fn=randomize.link_mask_fn(dr),
+        message_noise=float(dr.message_noise),
+    )
 
 
 @dataclasses.dataclass
@@ -149,6 +243,16 @@ class LoadedRun:
     policy: Any
     params: Any
     path: pathlib.Path
+    experiment: Experiment | None = None
+
+
+def read_run_recipe(run_dir: str | pathlib.Path) -> Recipe:
+    """The recipe a run directory (or exported policy) was made with."""
+    run_dir = pathlib.Path(run_dir)
+    recipe_path = run_dir / "recipe.json"
+    if not recipe_path.is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} is not a magic_mj run: it has no recipe.json")
+    return load_recipe(recipe_path)
 
 
 def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | None = None, **task_overrides) -> LoadedRun:
@@ -157,13 +261,11 @@ def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | N
     task / task_overrides evaluate the policy on another task (same observation layout needed).
     """
     run_dir = pathlib.Path(run_dir)
-    recipe_path = run_dir / "recipe.json"
-    if not recipe_path.is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} is not a magic_mj run: it has no recipe.json")
-    recipe = with_task(load_recipe(recipe_path), task, **task_overrides)
-    env = build_env(recipe)
-    policy = build_policy(recipe, env)
+    exp = assemble(with_task(read_run_recipe(run_dir), task, **task_overrides))
+    env, policy = exp.env, exp.policy
     import jax
+
+    from magic_mj.learn import checkpoint as ckpt_lib
 
     like = jax.eval_shape(lambda k: policy.init(k, env.n_agents), jax.random.key(0))
     if (run_dir / "params.msgpack").is_file():
@@ -171,21 +273,24 @@ def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | N
     else:
         params = ckpt_lib.load_params(run_dir, step, like=like)
     _check_shapes(params, like, run_dir)
-    return LoadedRun(recipe=recipe, env=env, policy=policy, params=params, path=run_dir)
+    return LoadedRun(recipe=exp.recipe, env=env, policy=policy, params=params, path=run_dir, experiment=exp)
 
 
 def policy_source(policy: str = "run", run: str | None = None, task: str | None = None, **task_overrides):
     """What `magic-mj eval` and `render` act with: (env, algo name, make_actor(deterministic)) for
-    a run directory (policy "run") or the scripted / random baseline of `task`."""
-    from magic_mj import actors
+    a run directory (policy "run") or the scripted / random baseline of `task`. A run's actor
+    applies the message dropout / noise of its (overridden) task."""
+    from magic_mj import acting
 
     if policy == "run":
         if run is None:
             raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
         loaded = load_run(run, task=task, **task_overrides)
+        exp = loaded.experiment
 
         def make_actor(deterministic: bool):
-            return actors.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic)
+            return acting.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic,
+                                       link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise)  # fmt: skip
 
         return loaded.env, loaded.recipe.method, make_actor
     if policy not in ("scripted", "random"):
@@ -193,7 +298,7 @@ def policy_source(policy: str = "run", run: str | None = None, task: str | None 
     from magic_mj.tasks.registry import make
 
     env = make(task or "soccer-3v2", **task_overrides)
-    actor = actors.scripted_actor(env) if policy == "scripted" else actors.random_actor(env)
+    actor = acting.scripted_actor(env) if policy == "scripted" else acting.random_actor(env)
     return env, policy, lambda deterministic: actor
 
 
@@ -212,14 +317,26 @@ def _check_shapes(params, like, where) -> None:
 def _read_params(path: pathlib.Path, like):
     from flax import serialization
 
+    from magic_mj.learn import checkpoint as ckpt_lib
+
     try:
         return serialization.from_bytes(like, path.read_bytes())
     except Exception as e:  # msgpack raises several types for a damaged file
         raise ckpt_lib.CorruptCheckpointError(f"{path}: cannot read the parameters ({e})") from e
 
 
+def recipe_text(recipe: Recipe) -> str:
+    """recipe.json's content for `recipe`."""
+    return json.dumps(fileio.json_ready(recipe.to_dict()), indent=2, sort_keys=True)
+
+
 def write_recipe(run_dir: pathlib.Path, recipe: Recipe) -> None:
-    ckpt_lib.atomic_write_text(run_dir / "recipe.json", json.dumps(recipe.to_dict(), indent=2, sort_keys=True))
+    """Write `run_dir/recipe.json` atomically (left untouched when it already says the same)."""
+    path = pathlib.Path(run_dir) / "recipe.json"
+    text = recipe_text(recipe)
+    if path.is_file() and path.read_text() == text:
+        return
+    fileio.atomic_write_text(path, text)
 
 
 def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: int | None = None) -> pathlib.Path:
@@ -227,12 +344,12 @@ def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: i
     from flax import serialization
 
     run = load_run(run_dir, step)
-    dest = ckpt_lib.ensure_writable_dir(dest)
+    dest = fileio.ensure_writable_dir(dest)
     write_recipe(dest, run.recipe)
-    ckpt_lib.atomic_write_bytes(dest / "params.msgpack", serialization.to_bytes(run.params))
+    fileio.atomic_write_bytes(dest / "params.msgpack", serialization.to_bytes(run.params))
     summary = pathlib.Path(run_dir) / "summary.json"
     if summary.is_file():
-        ckpt_lib.atomic_write_text(dest / "summary.json", summary.read_text())
+        fileio.atomic_write_text(dest / "summary.json", summary.read_text())
     return dest
 
 

@@ -1,5 +1,6 @@
 """`magic-mj`: help texts, and bad input ends in one clear line (exit 2), never a traceback."""
 
+import json
 import os
 import subprocess
 import sys
@@ -48,3 +49,93 @@ def test_bad_input_is_one_clear_error(args, message):
 def test_train_refuses_unknown_learner_at_parse_time():
     proc = cli("train", "--learner", "sarsa")
     assert proc.returncode != 0 and "sarsa" in proc.stderr
+
+
+# --- happy paths: every command runs, in-process, on tiny settings; --json output parses --------
+
+TINY = {"max_steps": 3, "decision_every": 1, "kind": "discrete"}
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    """A run directory of an untrained MAGIC policy on pursuit-2 (recipe.json + params.msgpack, the
+    exported layout): what eval, render and robustness read, without training."""
+    import jax
+    from flax import serialization
+
+    from magic_mj import fileio, runs
+
+    d = tmp_path_factory.mktemp("policy")
+    recipe = runs.Recipe.from_dict({"task": "pursuit-2", "method": "magic", "task_overrides": TINY,
+                                    "policy_overrides": {"hid_size": 8}})  # fmt: skip
+    exp = runs.assemble(recipe)
+    params = exp.policy.init(jax.random.key(0), exp.env.n_agents)
+    runs.write_recipe(d, exp.recipe)
+    fileio.atomic_write_bytes(d / "params.msgpack", serialization.to_bytes(params))
+    return d
+
+
+def run_cli(capsys, *args):
+    from magic_mj import cli as cli_lib
+
+    capsys.readouterr()
+    rc = cli_lib.main([str(a) for a in args])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    return out.out
+
+
+def test_eval_of_a_run_prints_json(policy_dir, capsys):
+    out = run_cli(capsys, "eval", "--run", policy_dir, "--episodes", 2, "--batch", 2, "--mode", "deterministic", "--json")
+    result = json.loads(out)
+    assert result["task"] == "pursuit-2" and result["results"]["deterministic"]["episodes"] == 2
+    assert 0 <= result["results"]["deterministic"]["success"]["mean"] <= 1
+
+
+def test_render_writes_a_video_and_says_so_in_json(policy_dir, tmp_path, capsys):
+    out = run_cli(capsys, "render", "--run", policy_dir, "--out", tmp_path / "v.mp4", "--width", 96, "--height", 64, "--json")
+    info = json.loads(out)
+    assert info["frames"] == 3 and (tmp_path / "v.mp4").stat().st_size > 0  # 3 decisions of 1 control step
+
+
+def test_robustness_writes_plot_and_json(policy_dir, tmp_path, capsys):
+    out = run_cli(capsys, "robustness", "--run", policy_dir, "--param", "message_dropout", "--levels", "0.5",
+                  "--episodes", 2, "--batch", 2, "--out", tmp_path / "r.png")  # fmt: skip
+    result = json.loads(out)
+    assert result["param"] == "message_dropout" and len(result["runs"][str(policy_dir)]) == 1
+    assert (tmp_path / "r.png").stat().st_size > 0 and json.loads((tmp_path / "r.json").read_text())["levels"] == [0.5]
+
+
+def test_bench_on_a_robot_scene_prints_json(capsys):
+    out = run_cli(capsys, "bench", "--scene", "pursuit-2", "--batch", 2, "--steps", 2, "--cpu-steps", 10, "--json")
+    result = json.loads(out)
+    assert result["fidelity"] == "planar" and result["mode"] == "task" and result["env_steps_per_s"] > 0
+
+
+def test_export_policy_round_trips(policy_dir, tmp_path):
+    from magic_mj import runs
+
+    dest = runs.export_policy(policy_dir, tmp_path / "exported")
+    again = runs.load_run(dest)
+    assert again.recipe == runs.read_run_recipe(policy_dir) and again.env.name == "pursuit-2"
+
+
+def test_demo_renders_the_shipped_policy(tmp_path, capsys):
+    out = run_cli(capsys, "demo", "--out", tmp_path / "d.mp4", "--task-override", "max_steps=2", "--json")
+    assert json.loads(out)["frames"] == 6 and (tmp_path / "d.mp4").stat().st_size > 0  # 2 decisions x 3
+
+
+def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):
+    out = run_cli(capsys, "train", "--task", "toy-comm", "--num-envs", 2, "--rollout-len", 2, "--total-steps", 4,
+                  "--policy-override", "hid_size=8", "--out", tmp_path / "run", "--no-progress")  # fmt: skip
+    assert json.loads(out.strip().splitlines()[-1])["updates"] == 1
+    recipe = json.loads((tmp_path / "run" / "recipe.json").read_text())
+    assert recipe["train"]["num_envs"] == 2 and recipe["policy_overrides"] == {"hid_size": 8}
+
+
+def test_json_output_is_clean_in_a_fresh_process():
+    """No line from mujoco-mjx's optional Warp backend ("Failed to import warp") on stdout."""
+    proc = cli("eval", "--policy", "random", "--task", "pursuit-2", "--episodes", "1", "--task-override",
+               "max_steps=2", "decision_every=1", "--json")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["algo"] == "random"

@@ -278,3 +278,35 @@ def test_import_is_side_effect_free_and_headless_helper():
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
     subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=120)
+
+
+def test_full_quality_keeps_the_models_visual_settings_and_looks_the_same(scene, qpos, top):
+    assert top.quality == "fast" and top.model.vis.quality.offsamples == 0
+    rec = render.Recording(qpos=qpos[None])
+    with render.EpisodeRenderer(scene, W, H, camera="top", quality="full") as full:
+        assert full.model.vis.quality.offsamples == scene.model.vis.quality.offsamples > 0
+        a, b = top.render_frame(rec, 0).astype(int), full.render_frame(rec, 0).astype(int)
+    # Anti-aliasing and tessellation change edges only: a robot's centre keeps its colour.
+    for i in range(scene.n_robots):
+        u, v = top.pixel(point(i))
+        med = [np.median(window(x, u, v, 1).reshape(-1, 3), axis=0) for x in (a, b)]
+        assert np.abs(med[0] - med[1]).max() < 25
+    with pytest.raises(ValueError, match="quality"):
+        render.EpisodeRenderer(scene, W, H, quality="ultra")
+
+
+def test_tiled_episodes_stream_with_a_stride_and_hold_the_shorter_ones_last_frame(scene, qpos, tmp_path):
+    moved = qpos.copy()
+    moved[scene.robot_qpos_adr[0]] += 0.5  # robot 0 jumps at frame 3 of the long episode
+    long = render.Recording(qpos=np.stack([qpos] * 3 + [moved] * 4), task="long")
+    short = render.Recording(qpos=np.repeat(qpos[None], 3, 0), task="short")
+    path = render.render_episodes(scene, [long, short], tmp_path / "t.mp4", width=96, height=64, stride=2,
+                                  progress=False, text=False, gap=0)  # fmt: skip
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    frames = [np.frombuffer(f, np.uint8).reshape(64, 192, 3).astype(int) for f in reader]
+    assert len(frames) == 4 and tuple(meta["size"]) == (192, 64)  # ceil(7 / 2) frames, 2 tiles wide
+    assert meta["fps"] == pytest.approx(render.DEFAULT_FPS / 2, abs=0.01)  # still real time
+    right = [f[:, 96:] for f in frames]
+    assert np.abs(right[3] - right[1]).max() < 40  # the short episode holds its last frame
+    assert np.abs(frames[3][:, :96] - frames[0][:, :96]).max() > 60  # while the long one moves on

@@ -14,25 +14,36 @@ when the manager opens the directory).
 
 Typed PRNG keys (jax.random.key) are stored as their uint32 key data and re-wrapped on restore.
 
-Errors: `OutputDirError` (cannot write the directory), `CorruptCheckpointError` (unreadable,
-incomplete or inconsistent files), `ConfigMismatchError` (the checkpoint belongs to another
-config, env or policy). All subclass `CheckpointError` (a RuntimeError); ConfigMismatchError is
-also a ValueError.
+Errors: `CorruptCheckpointError` (unreadable, incomplete or inconsistent files),
+`ConfigMismatchError` (the checkpoint belongs to another config, env or policy), both subclasses of
+`CheckpointError` (a RuntimeError; ConfigMismatchError is also a ValueError); a directory that
+cannot be written raises `magic_mj.fileio.OutputDirError` (re-exported here).
+
+`intact_steps` tells which checkpoints can be resumed from, and why the others cannot. The file
+utilities (atomic writes, write probes, JSON) live in `magic_mj.fileio`; their names are
+re-exported here for older callers.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import pathlib
-import tempfile
 import zlib
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from magic_mj.fileio import (  # noqa: F401  (re-exported for older callers)
+    OutputDirError,
+    atomic_write_bytes,
+    atomic_write_text,
+    dumps,
+    ensure_writable_dir,
+    json_ready,
+)
 
 FORMAT_VERSION = 1
 
@@ -41,54 +52,12 @@ class CheckpointError(RuntimeError):
     """Base class of checkpoint problems."""
 
 
-class OutputDirError(CheckpointError):
-    """The output directory can't be created or written."""
-
-
 class CorruptCheckpointError(CheckpointError):
     """A checkpoint's files are unreadable, incomplete or don't match what they describe."""
 
 
 class ConfigMismatchError(CheckpointError, ValueError):
     """A checkpoint was written by a run with another config, env or policy."""
-
-
-def ensure_writable_dir(path: str | os.PathLike) -> pathlib.Path:
-    """Create `path` (and parents) if needed and check a file can be written there.
-
-    Raises OutputDirError naming the directory and the OS error; leaves nothing behind.
-    """
-    path = pathlib.Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=path)
-        os.close(fd)
-        os.remove(probe)
-    except OSError as e:
-        raise OutputDirError(f"output directory {str(path)!r} is not writable: {e}") from e
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a text file through a temporary file in the same directory and an atomic rename."""
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write a file through a temporary file in the same directory and an atomic rename."""
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be read by others
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def _is_key(x: Any) -> bool:
@@ -121,17 +90,6 @@ def _crc32(arrays: Iterable[np.ndarray]) -> int:
 
 def _leaf_name(i: int) -> str:
     return f"leaf_{i:06d}"
-
-
-def json_ready(obj: Any) -> Any:
-    """obj with tuples as lists and numpy scalars as Python numbers, as JSON round-trips it."""
-    if isinstance(obj, Mapping):
-        return {str(k): json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def config_differences(
@@ -348,5 +306,45 @@ def _checkpoint_dir(path: str | os.PathLike) -> pathlib.Path:
     return path / "checkpoints" if (path / "checkpoints").is_dir() else path
 
 
-def dumps(obj: Any) -> str:
-    return json.dumps(json_ready(obj), indent=2, sort_keys=True)
+def resumable_step(
+    directory: str | os.PathLike,
+    like: Any,
+    check: Callable[[dict[str, Any]], None] | None = None,
+    step: int | None = None,
+) -> tuple[int | None, list[tuple[int, str]]]:
+    """(the checkpoint to resume from, [(newer step, why it is skipped)]) in `directory`.
+
+    Without `step`: the newest checkpoint whose metadata reads and whose arrays restore in the
+    structure of `like` and match their checksum; the damaged ones newer than it are listed with
+    the reason. With `step`: that checkpoint (CorruptCheckpointError if it is missing or damaged),
+    and the newer ones, listed as superseded. `check(meta)` may raise (e.g. ConfigMismatchError
+    from `check_meta`); that is not a damage and is raised, not skipped. (None, []) when there is
+    no checkpoint.
+    """
+    directory = pathlib.Path(directory)
+    if not directory.is_dir():
+        if step is not None:
+            raise CorruptCheckpointError(f"no checkpoint for update {step}: {str(directory)!r} does not exist")
+        return None, []
+    with Checkpointer(directory, read_only=True) as ckpt:
+        steps = ckpt.steps()
+        if step is not None:
+            if step not in steps:
+                raise CorruptCheckpointError(f"no checkpoint for update {step} in {str(directory)!r} (have {steps})")
+            meta = ckpt.read_meta(step)
+            if check is not None:
+                check(meta)
+            ckpt.restore(like, step)
+            return step, [(s, f"newer than the chosen update {step}") for s in steps if s > step]
+        skipped = []
+        for s in reversed(steps):
+            try:
+                meta = ckpt.read_meta(s)
+                if check is not None:
+                    check(meta)
+                ckpt.restore(like, s)
+            except CorruptCheckpointError as e:
+                skipped.append((s, " ".join(str(e).split())))
+                continue
+            return s, skipped
+        return None, skipped
