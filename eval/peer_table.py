@@ -81,10 +81,10 @@ def plot(rows: list[dict], path: pathlib.Path) -> None:
             ax = fig.add_subplot(len(tasks), 2, 2 * i + j + 1)
             for k, r in enumerate(x for x in rows if x["task"] == task):
                 for s, c in enumerate(r["curves"]):
-                    xs = [p[0] for p in c]
-                    ys = [p[idx] for p in c]
-                    ax.plot(xs, ys, color=f"C{k}", alpha=0.8, label=r["label"] if s == 0 else None)
-            ax.set_title(f"{task}: {name} (episodes ending in each update)")
+                    pts = [(p[0], p[idx]) for p in c if math.isfinite(p[idx])]  # updates where episodes ended
+                    ax.plot([p[0] for p in pts], [p[1] for p in pts], ".-", color=f"C{k}", alpha=0.8,
+                            label=r["label"] if s == 0 else None)  # fmt: skip
+            ax.set_title(f"{task}: {name}", fontsize=10)
             ax.set_xlabel("env steps")
             ax.grid(alpha=0.3)
             if j == 0:

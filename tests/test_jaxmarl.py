@@ -2,6 +2,7 @@
 a soccer check, and JaxMARL's IPPO (eval/peer_ippo.py) running through it."""
 
 import importlib.util
+import json
 import pathlib
 
 import jax
@@ -137,3 +138,23 @@ def test_jaxmarl_ippo_trains_through_the_adapter(tmp_path):
     last = dict(zip(lines[0].split(","), lines[-1].split(","), strict=True))
     assert int(last["env_steps"]) == 4096 and float(last["episodes"]) > 0
     assert 0.0 <= float(last["success"]) <= 1.0
+
+
+def test_peer_table_averages_the_last_tenth_of_each_curve(tmp_path):
+    """eval/peer_table.py on hand-made runs of both layouts: final = mean of the last 10% of updates."""
+    spec = importlib.util.spec_from_file_location("peer_table", ROOT / "eval" / "peer_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    summary = '{"env_steps": 40960, "train_s": 10.0, "compile_s": 5.0}'
+    for run, ok in ((tmp_path / "toy-ippo" / "s0", 0.5), (tmp_path / "toy-nocomm-s0", 1.0)):
+        run.mkdir(parents=True)
+        rows = ["update,env_steps,success,steps_taken,return"]
+        rows += [f"{u},{2048 * u},{ok if u > 18 else 0.0},{20 - u / 2},{-u}" for u in range(1, 21)]
+        (run / "metrics.csv").write_text("\n".join(rows) + "\n")
+        (run / "summary.json").write_text(summary)
+    out = tmp_path / "peer"
+    assert table.main(["--runs", str(tmp_path), "--out", str(out), "--tasks", "toy"]) == 0
+    got = {r["learner"]: r for r in json.loads(out.with_suffix(".json").read_text())}
+    assert set(got) == {"ippo", "nocomm"} and got["ippo"]["env_steps"] == 40960
+    assert got["ippo"]["success"] == 0.5 and got["nocomm"]["success"] == 1.0  # updates 19 and 20
+    assert got["nocomm"]["return"] == -19.5 and out.with_suffix(".png").stat().st_size > 0
