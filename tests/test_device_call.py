@@ -1,0 +1,81 @@
+"""The device kit and the one device call, on the CPU: `eval/gpu_call_all.sh` with DRY_RUN=1 runs
+every stage at tiny sizes (so a broken stage shows here, not on the device), fails loudly, and
+packs what the device would bring back; `eval/device_kit.sh` lists the wheels and checks the size."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import tarfile
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def call(tmp_path, timeout=900, **env):
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    full = {**os.environ, "DRY_RUN": "1", "PY": sys.executable, "OUT": str(out), "RUNS_DIR": str(runs), **env}
+    # A session of its own, so that a timeout ends the script's background runs too.
+    p = subprocess.Popen(["bash", "eval/gpu_call_all.sh"], cwd=ROOT, env=full, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, start_new_session=True)  # fmt: skip
+    try:
+        text = p.communicate(timeout=timeout)[0]
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        raise
+    return p.returncode, text, out
+
+
+def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
+    rc, text, out = call(tmp_path)
+    assert rc == 0, text[-4000:]
+    status = (out / "status.txt").read_text()
+    for line in ("bench", "policies", "render", "train-soccer-magic", "train-pp-magic-s0", "train-tj-easy-magic-s0",
+                 "eval-soccer-magic", "video-soccer-magic", "export-soccer-magic", "export-pp-magic-s0"):  # fmt: skip
+        assert f"\n{line} rc=0 " in f"\n{status}", status
+    assert "all stages passed" in status
+    # What the device may bring back: at most 8 files, each at most 16 MiB, no deeper folders.
+    files = sorted(f.name for f in out.iterdir())
+    assert files == ["bench.tgz", "log.txt", "policies-grid.tgz", "policies-robot.tgz", "runs.tgz", "status.txt", "videos.tgz"]
+    assert all(f.stat().st_size <= 16 * 2**20 for f in out.iterdir())
+    with tarfile.open(out / "bench.tgz") as t:
+        rows = [json.loads(line) for line in t.extractfile("./bench.jsonl").read().decode().splitlines()]
+        assert rows and rows[0]["control_steps_per_s"] > 0 and rows[0]["cpu_mujoco_control_steps_per_s"] > 0
+        assert json.loads(t.extractfile("./render.json").read())
+    with tarfile.open(out / "runs.tgz") as t:
+        names = t.getnames()
+        ev = json.loads(t.extractfile("runs/eval-soccer-magic.json").read())
+    assert "runs/soccer-magic/metrics.csv" in names and not any("checkpoints" in n for n in names)
+    assert ev["results"]["stochastic"]["episodes"] == 4
+    with tarfile.open(out / "policies-robot.tgz") as t:
+        assert "exports/soccer-magic/params.msgpack" in t.getnames()
+    with tarfile.open(out / "videos.tgz") as t:
+        assert any(n.endswith("soccer-magic.gif") and t.getmember(n).size > 0 for n in t.getnames())
+
+
+def test_a_failed_stage_is_loud_and_fails_the_call(tmp_path):
+    rc, text, out = call(tmp_path, timeout=120, STAGES="bench", BENCH_ONLY="99")
+    assert rc == 1
+    assert "!!! FAILED: bench" in text
+    assert "FAILED: bench" in (out / "status.txt").read_text().splitlines()[-1]
+    assert (out / "bench.tgz").is_file()  # packed even though the stage failed
+
+
+def kit(**env):
+    return subprocess.run(["bash", "eval/device_kit.sh"], cwd=ROOT, env={**os.environ, **env}, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+
+
+def test_device_kit_lists_what_the_device_lacks_and_checks_the_carried_size():
+    p = kit(LIST_ONLY="1", PY=sys.executable)
+    assert p.returncode == 0, p.stderr
+    wheels = p.stdout.split()
+    assert "mujoco-mjx==3.17.0" in wheels and "mujoco==4.0.1" in wheels
+    # The device runs its own jax 0.11 (with its CUDA plugin) and numpy; ffmpeg's 68 MB wheel cannot travel.
+    assert not any(w.split("==")[0] in ("jax", "jaxlib", "numpy", "imageio-ffmpeg") for w in wheels)
+    assert "skip imageio-ffmpeg" in p.stderr
+    p = kit(SIZE_ONLY="1", PY=sys.executable)
+    assert p.returncode == 0 and "of the 64 MiB limit" in p.stdout, p.stderr
+    p = kit(SIZE_ONLY="1", LIMIT_MIB="1", PY=sys.executable)
+    assert p.returncode == 1 and "FAILED" in p.stderr and "over the 1 MiB limit" in p.stderr
