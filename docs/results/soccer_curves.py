@@ -1,0 +1,70 @@
+"""Learning curves of soccer runs: success and feasible-step rate against env steps.
+
+    python docs/results/soccer_curves.py OUT.png RUN_DIR [RUN_DIR ...]
+
+Each RUN_DIR is a `magic-mj train` run (its metrics.csv). Both panels show the training episodes
+that ended in each update, as a running mean over 10 logged updates; the feasible-step rate is
+1 - feas/any_steps / control_steps (control steps passing all three Robotarium checks).
+"""
+
+import csv
+import math
+import pathlib
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def num(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def running_mean(values: list[float], window: int = 10) -> list[float]:
+    out = []
+    for i in range(len(values)):
+        w = [v for v in values[max(0, i - window + 1) : i + 1] if not math.isnan(v)]
+        out.append(sum(w) / len(w) if w else math.nan)
+    return out
+
+
+def curves(run: pathlib.Path) -> tuple[list[float], list[float], list[float]]:
+    """-> env steps (thousands), success, feasible-step rate, one entry per logged update."""
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    steps = [num(r["env_steps"]) / 1e3 for r in rows]
+    success = [num(r["success"]) for r in rows]
+    feasible = []
+    for r in rows:
+        c = num(r["control_steps"])
+        feasible.append(1 - num(r["feas/any_steps"]) / c if c > 0 else math.nan)
+    return steps, running_mean(success), running_mean(feasible)
+
+
+def main() -> None:
+    if len(sys.argv) < 3:
+        sys.exit(__doc__)
+    out, runs = pathlib.Path(sys.argv[1]), [pathlib.Path(p) for p in sys.argv[2:]]
+    missing = [str(r) for r in runs if not (r / "metrics.csv").is_file()]
+    if missing:
+        sys.exit(f"no metrics.csv in {', '.join(missing)}: not a training run (yet)")
+    fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for run in runs:
+        steps, success, feasible = curves(run)
+        ax_s.plot(steps, success, label=run.name)
+        ax_f.plot(steps, feasible, label=run.name)
+    ax_s.set(xlabel="env steps (thousands)", ylabel="success (training episodes)")
+    ax_f.set(xlabel="env steps (thousands)", ylabel="feasible control steps")
+    ax_s.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(out)
+
+
+if __name__ == "__main__":
+    main()
