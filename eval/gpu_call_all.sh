@@ -16,9 +16,10 @@
 # "!!! FAILED" at once and again in the summary at the end; the script then exits 1.
 #
 #   bash eval/gpu_call_all.sh                      on the device (carry .whl and .gl: eval/device_kit.sh)
-#   STAGES="bench policies" bash eval/gpu_call_all.sh          a subset of the stages; all five
-#       take about 15 minutes, over one command's 10: call twice, STAGES="bench policies render"
-#       (about 7 minutes) and STAGES="train post" (TRAIN_BUDGET=210 s of training, about 8)
+#   STAGES="bench policies" bash eval/gpu_call_all.sh          a subset of the stages. Stage time
+#       limits (not yet measured on a GPU): bench+policies+render at most 200+120+90 s; train is
+#       TRAIN_BUDGET=210 s plus compiles, then post: all five may outrun one 10-minute command, so
+#       call twice, STAGES="bench policies render" then STAGES="train post"
 #   ONLY="tj-easy-magic-s0 tj-easy-magic-s1" bash eval/gpu_call_all.sh   runs by name (opt-ins below)
 #   DRY_RUN=1 PY=.venv/bin/python bash eval/gpu_call_all.sh    CPU dry run: tiny sizes, no GPU
 #                                                              (tests/test_device_call.py)
