@@ -160,10 +160,9 @@ class MagicMJParallelEnv(ParallelEnv):
     def _recording(self):
         from magic_mj import render
 
-        prey, vision = None, None
-        if hasattr(self.env, "prey_position"):
-            prey = np.asarray(self.env.prey_position(self._state))
-            vision = self.env.cfg.vision_radius
+        over = jax.device_get(self.env.render_overlays(self._state))  # pursuit: the prey and vision radius
+        prey = over.get("prey")
+        vision = float(over["vision_radius"]) if "vision_radius" in over else None
         qpos = np.asarray(self._state.physics.qpos)[None]
         return render.Recording(qpos=qpos, task=self.env.name, vision_radius=vision, prey_xy=prey)
 

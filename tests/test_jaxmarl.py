@@ -111,7 +111,7 @@ def test_soccer_through_the_adapter_matches_the_env():
     prims = (1, 4, 7)  # a different wheel primitive per attacker
     acts = {a: jnp.full((2, 1), p, jnp.int32) for a, p in zip(env.agents, prims, strict=True)}  # IPPO's [1] per agent
     obs1, state1, rew1, dones1, _ = step(jax.random.split(jax.random.key(1), 2), state, acts)
-    wheels = np.clip(actions.to_wheel_commands(base.cfg.action, jnp.array([*prims, 0])), -robot.MAX_WHEEL_SPEED, robot.MAX_WHEEL_SPEED)
+    wheels = np.clip(actions.to_wheel_commands(base.config.action, jnp.array([*prims, 0])), -robot.MAX_WHEEL_SPEED, robot.MAX_WHEEL_SPEED)
     np.testing.assert_allclose(state1.env_state.task.last_wheels[0, :3], wheels[:3], atol=1e-5)
     assert np.all(state1.env_state.task.last_wheels[:, 3] == 0)  # the padding row drives nothing
     np.testing.assert_array_equal(obs1["agent_0"], state1.env_state.obs[:, 0])
