@@ -97,6 +97,17 @@ def plot(rows: list[dict], path: pathlib.Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _nan_to_none(x):
+    """NaN (no episode ended in that update) as JSON null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_nan_to_none(v) for v in x]
+    return x
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", required=True)
@@ -110,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"peer_table: no runs under {args.runs}")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out.with_suffix(".json"), json.dumps(rows, indent=1) + "\n")
+    atomic_write_text(out.with_suffix(".json"), json.dumps(_nan_to_none(rows), indent=1) + "\n")
     cols = ["task", "learner", "seeds", "env_steps", "train_s", "compile_s",
             *[f"{m}{s}" for m in METRICS for s in ("", "_se")]]  # fmt: skip
     lines = [",".join(cols)] + [",".join(str(r[c]) for c in cols) for r in rows]
