@@ -23,6 +23,13 @@ from typing import Literal
 
 import tyro
 
+from magic_mj.robotarium.commands import (
+    ExportRobotarium,
+    RobotariumCheck,
+    cmd_export_robotarium,
+    cmd_robotarium_check,
+)
+
 
 class UsageError(Exception):
     """A problem with what the user asked for; printed as one line."""
@@ -318,6 +325,8 @@ COMMANDS = {
     "demo": (Demo, cmd_demo),
     "robustness": (Robustness, cmd_robustness),
     "bench": (Bench, cmd_bench),
+    "export-robotarium": (ExportRobotarium, cmd_export_robotarium),
+    "robotarium-check": (RobotariumCheck, cmd_robotarium_check),
 }
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +25,8 @@ from magic_mj import config as config_lib
 from magic_mj import randomize as dr_lib
 from magic_mj import scene as scene_lib
 from magic_mj.physics import Physics, PhysicsState
+from magic_mj.robotarium import barrier as barrier_lib
+from magic_mj.robotarium import safety
 from magic_mj.tasks.base import Env, EnvState
 
 FEASIBILITY_KEYS = ("boundary", "collision", "wheel_limit")
@@ -69,6 +71,11 @@ class RobotTaskConfig:
     params: robot.PhysicalParams = robot.PhysicalParams()
     randomize: dr_lib.DomainRandomization = dr_lib.DomainRandomization()
     """Domain randomization, noise and latency (all off by default)."""
+    safety_filter: Literal["none", "cbf"] = "none"
+    """"cbf": every robot's commanded wheels pass the Robotarium's unicycle barrier certificate
+    (`magic_mj.robotarium.barrier`, settings `barrier`) each control step, before the Robotarium's
+    checks, the clip and the physics, as a Robotarium script filters its commands."""
+    barrier: barrier_lib.BarrierConfig = barrier_lib.BarrierConfig()
 
     def __post_init__(self) -> None:
         # Every field typed as annotated, then the checks every robot task shares, then the
@@ -98,6 +105,7 @@ class RobotTask(Env, abc.ABC):
         """[n_agents] robot index driven by each agent row; -1 for padding rows."""
         self.n_agents = int(self.agent_robot.shape[0])
         self.action_spec = cfg.action.spec()
+        self._safety = safety.wheel_filter(cfg.safety_filter, cfg.barrier)
         self.max_steps = cfg.max_steps
         self.decision_every = cfg.action.decision_every
         self._learner_rows = np.flatnonzero(self.agent_robot >= 0)
@@ -176,6 +184,7 @@ class RobotTask(Env, abc.ABC):
                 # Commands reach the motors `latency` control steps after they are issued.
                 learner_cmd, pending = pending[0], jnp.concatenate([pending[1:], learner_cmd[None]], axis=0)
             wheels = wheels.at[self._learner_robots].set(learner_cmd[self._learner_rows])
+            wheels = self._safety(poses, wheels)
             checks = feasibility.check(poses, wheels)
             counts = feasibility.step_counts(poses, wheels)
             if dr.actuation_noise > 0:

@@ -1,0 +1,61 @@
+"""The barrier safety filter for magic_mj's own envs (JAX), the counterpart of the numpy one that
+exported Robotarium experiments run (`barrier.py` holds the one implementation both use).
+
+A robot task with `safety_filter="cbf"` passes every control step's commanded wheel speeds of all
+its robots through `wheel_filter(...)(poses, wheels)` before the Robotarium's checks, the per-wheel
+clip and the physics, as a Robotarium script calls its barrier certificate before `set_velocities`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from magic_mj import robot
+from magic_mj.robotarium import barrier
+
+SAFETY_FILTERS = ("none", "cbf")
+
+
+def _fori(n, body, init):
+    return jax.lax.fori_loop(0, n, body, init)
+
+
+def barrier_config(cfg: barrier.BarrierConfig | dict | None = None) -> barrier.BarrierConfig:
+    """A validated BarrierConfig with magic_mj's robot constants (a dict of fields from a recipe's
+    JSON, or None for the defaults)."""
+    if cfg is None:
+        cfg = default_config()
+    elif isinstance(cfg, dict):
+        fields = dict(cfg)
+        if "boundary" in fields:
+            fields["boundary"] = tuple(fields["boundary"])
+        try:
+            cfg = barrier.BarrierConfig(**fields)
+        except TypeError as e:
+            raise ValueError(f"bad barrier settings {sorted(fields)}: {e}") from e
+    if not isinstance(cfg, barrier.BarrierConfig):
+        raise ValueError(f"barrier must be a BarrierConfig or a dict of its fields, got {type(cfg).__name__}")
+    cfg.validate()
+    return cfg
+
+
+def wheel_filter(kind: str, cfg: barrier.BarrierConfig | dict | None = None):
+    """(poses [n, 3], wheels [n, 2] rad/s) -> filtered wheels [n, 2], for `kind` in
+    SAFETY_FILTERS ("none": the identity)."""
+    if kind not in SAFETY_FILTERS:
+        raise ValueError(f"unknown safety_filter {kind!r}; choose one of {SAFETY_FILTERS}")
+    if kind == "none":
+        return lambda poses, wheels: wheels
+    bcfg = barrier_config(cfg)
+
+    def apply(poses: jax.Array, wheels: jax.Array) -> jax.Array:
+        out = barrier.filter_wheels(jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32))
+        return out.astype(wheels.dtype)
+
+    return apply
+
+
+def default_config() -> barrier.BarrierConfig:
+    """The certificate's defaults with magic_mj's GRITSbot X wheel radius and axle length."""
+    return barrier.BarrierConfig(wheel_radius=robot.WHEEL_RADIUS, axle_length=robot.AXLE_LENGTH)

@@ -1,0 +1,99 @@
+"""The barrier safety filter: it is the Robotarium's certificate, the JAX and numpy versions agree,
+it keeps robots apart and inside the arena, and robot tasks apply it with safety_filter="cbf"."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import magic_mj
+from magic_mj.robotarium import barrier, safety
+
+NP = (np, barrier.numpy_loop)
+
+
+def _clustered(rng, n):
+    poses = np.stack([rng.uniform(-1.5, 1.5, n), rng.uniform(-0.9, 0.9, n), rng.uniform(-np.pi, np.pi, n)], 1)
+    poses[: n // 2 + 1, :2] = poses[0, :2] + rng.uniform(-0.15, 0.15, (n // 2 + 1, 2))  # some robots close
+    dxu = np.stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-2.0, 2.0, n)], 1)
+    return poses, dxu
+
+
+def test_numpy_filter_is_the_robotarium_certificate():
+    bc = pytest.importorskip("rps.utilities.barrier_certificates")
+    from cvxopt.solvers import options
+
+    saved = dict(options)
+    options.update(reltol=1e-10, abstol=1e-10, feastol=1e-10, maxiters=200)  # the exact QP solution
+    try:
+        theirs = bc.create_unicycle_barrier_certificate_with_boundary()
+        rng = np.random.default_rng(0)
+        changed = 0
+        for _ in range(60):
+            poses, dxu = _clustered(rng, int(rng.integers(2, 7)))
+            want = theirs(dxu.T.copy(), poses.T.copy()).T
+            got = barrier.filter_unicycle(*NP, barrier.BarrierConfig(), poses, dxu)
+            np.testing.assert_allclose(got[:, 0], want[:, 0], atol=1e-4)  # v, m/s
+            np.testing.assert_allclose(got[:, 1], want[:, 1], atol=2e-3)  # w = u / 0.05, rad/s
+            changed += np.max(np.abs(want - dxu)) > 1e-2
+        assert changed > 20  # the constraints were active in many cases
+    finally:
+        options.clear()
+        options.update(saved)
+
+
+def test_jax_filter_equals_the_numpy_one():
+    rng = np.random.default_rng(1)
+    filt = jax.jit(safety.wheel_filter("cbf"))
+    for _ in range(10):
+        poses, dxu = _clustered(rng, 5)
+        wheels = np.stack([(2 * dxu[:, 0] - 0.105 * dxu[:, 1]) / 0.032, (2 * dxu[:, 0] + 0.105 * dxu[:, 1]) / 0.032], 1)
+        want = barrier.filter_wheels(*NP, barrier.BarrierConfig(), poses, wheels)
+        got = np.asarray(filt(jnp.asarray(poses, jnp.float32), jnp.asarray(wheels, jnp.float32)))
+        np.testing.assert_allclose(got, want, atol=2e-3)
+
+
+def _drive(poses, wheels, steps, use_filter):
+    """Kinematic unicycles (the Robotarium simulator's step) under fixed wheel commands."""
+    cfg = barrier.BarrierConfig()
+    min_gap, max_x = np.inf, -np.inf
+    for _ in range(steps):
+        w = barrier.filter_wheels(*NP, cfg, poses, wheels) if use_filter else wheels
+        w = np.clip(w, -12.5, 12.5)
+        v, om = 0.016 * (w[:, 0] + w[:, 1]) / 2, 0.016 * (w[:, 1] - w[:, 0]) / 0.105
+        poses = poses + 0.033 * np.stack([v * np.cos(poses[:, 2]), v * np.sin(poses[:, 2]), om], 1)
+        if len(poses) > 1:
+            min_gap = min(min_gap, float(np.linalg.norm(poses[0, :2] - poses[1, :2])))
+        max_x = max(max_x, float(poses[:, 0].max()))
+    return min_gap, max_x
+
+
+def test_filter_keeps_robots_apart_and_inside_the_arena():
+    head_on = np.array([[-0.3, 0.0, 0.0], [0.3, 0.02, np.pi]])
+    full = np.full((2, 2), 12.5)
+    assert _drive(head_on, full, 90, use_filter=False)[0] < 0.05  # they would drive through each other
+    assert _drive(head_on, full, 90, use_filter=True)[0] > 0.11  # the packaged simulator's collision distance
+    to_wall = np.array([[1.3, 0.0, 0.0]])
+    assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=False)[1] > 1.6
+    assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=True)[1] < 1.6
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="safety_radius must be >= 0.12"):
+        safety.wheel_filter("cbf", {"safety_radius": 0.05})
+    with pytest.raises(ValueError, match="unknown safety_filter 'qp'"):
+        safety.wheel_filter("qp")
+
+
+def test_robot_task_with_cbf_keeps_two_robots_from_colliding():
+    env = magic_mj.make("pursuit-2", safety_filter="cbf", max_steps=20, capture_radius=0.01)
+    state = env.place(jax.random.key(0), [[-0.3, 0.5, 0.0], [0.3, 0.52, np.pi]], prey=[1.5, -0.9])
+    forward = jnp.full((env.n_agents, 2), 12.5)
+    step = jax.jit(env.step)
+    gaps = []
+    for _ in range(12):  # 2.4 s: unfiltered they would meet after 0.7 s
+        state = step(state, forward)
+        p = np.asarray(env.robot_poses(state))
+        gaps.append(np.linalg.norm(p[0, :2] - p[1, :2]))
+    assert float(state.metrics["feas/collision_count"]) == 0
+    assert min(gaps) > 0.11 and np.asarray(env.robot_poses(state))[0, 0] > -0.3 + 0.05  # it moved, then held off

@@ -1,0 +1,81 @@
+"""`magic-mj robotarium-check`: exported episodes run in the packaged Robotarium simulator, and
+magic_mj's Robotarium counts equal the simulator's own on the same trajectories."""
+
+import json
+
+import numpy as np
+import pytest
+
+from magic_mj import cli
+from magic_mj.robotarium import check
+
+pytest.importorskip("rps.robotarium")
+
+
+@pytest.fixture(scope="module")
+def episode(exported):
+    """One recorded episode of the exported demo policy in the official simulator."""
+    return check.run_simulator(exported, 1, seed=2, record=True)[0]
+
+
+def test_a_short_exported_episode_runs_in_the_official_simulator(episode):
+    assert set(episode["errors"]) == {"boundary", "collision", "actuator"}
+    assert episode["decisions"] >= 1 and episode["iterations"] == len(episode["commands"])
+    assert episode["poses"].shape[1:] == (5, 3)
+    moved = np.linalg.norm(episode["poses"][-1, :3, :2] - episode["poses"][0, :3, :2], axis=1)
+    assert np.all(moved > 0.01)  # the policy drove its robots
+
+
+def test_magic_mj_counts_equal_the_simulators_on_the_exported_trajectory(episode):
+    counts = check.replay_counts(episode["poses"][: len(episode["commands"])], episode["commands"])
+    assert counts["magic_mj"] == counts["robotarium"]
+    assert counts["robotarium"] == episode["errors"]  # the replay is what the simulator counted live
+
+
+def test_magic_mj_counts_equal_the_simulators_when_every_check_fires():
+    rng = np.random.default_rng(0)
+    t_len, n = 300, 5
+    poses = np.zeros((t_len, n, 3))
+    poses[0] = np.stack([np.linspace(-1.4, 1.4, n), np.full(n, 0.8), rng.uniform(-np.pi, np.pi, n)], 1)
+    cmds = np.stack([rng.uniform(-0.25, 0.25, (t_len, n)), rng.uniform(-4.5, 4.5, (t_len, n))], -1)
+    for t in range(1, t_len):  # unicycles wandering over the top boundary, two of them side by side
+        p, (v, w) = poses[t - 1], cmds[t - 1].T
+        poses[t] = p + 0.033 * np.stack([v * np.cos(p[:, 2]), np.abs(v) * 0.7, w], 1)
+    poses[:, 1, :2] = poses[:, 0, :2] + np.linspace(0.05, 0.2, t_len)[:, None] / np.sqrt(2)
+    counts = check.replay_counts(poses, cmds)
+    assert counts["magic_mj"] == counts["robotarium"]
+    assert all(v > 0 for v in counts["robotarium"].values()), counts
+
+
+def test_mjx_trajectory_counts_are_the_replayed_ones():
+    import magic_mj
+
+    env = magic_mj.make("soccer-3v2")
+    rng = np.random.default_rng(3)
+    t_len = 40
+    poses = np.stack([np.stack([rng.uniform(-1.7, 1.7, 5), rng.uniform(-1.1, 1.1, 5), rng.uniform(-3, 3, 5)], 1)
+                      for _ in range(t_len)])  # fmt: skip
+    poses[:, 1, :2] = poses[:, 0, :2] + 0.05  # a pair in collision at every step
+    qpos = np.stack([np.asarray(env.physics.make_state(p.astype(np.float32)).qpos) for p in poses])
+    steps = 30  # live control steps: the checks saw the start, then qpos[:28] (qpos[k]: after step k)
+    counts = check.trajectory_robotarium_counts(env, qpos[None], np.array([steps]))
+    want = check.magic_mj_counts(poses[: steps - 1], np.zeros((steps - 1, 5, 2)))
+    assert counts["sim/collision"][0] == want["collision"] >= steps - 1
+    assert counts["sim/boundary"][0] == want["boundary"] > 0
+
+
+def test_robotarium_check_cli_reports_both_side_by_side(exported, capsys):
+    rc = cli.main(["robotarium-check", "--export", str(exported), "--episodes", "2", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = out["rows"]
+    assert out["episodes"] == 2 and out["task"] == "soccer-3v2"
+    for name in ("success", "boundary_errors", "collision_errors", "actuator_errors", "steps_taken"):
+        assert set(rows[name]) == {"robotarium", "magic_mj"}
+    assert rows["steps_taken"]["robotarium"]["mean"] >= 1 and rows["steps_taken"]["magic_mj"]["mean"] >= 1
+
+
+def test_robotarium_check_of_a_folder_that_is_no_export_is_one_line(tmp_path, capsys):
+    rc = cli.main(["robotarium-check", "--export", str(tmp_path), "--episodes", "1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "is not an exported Robotarium experiment" in err and len(err.splitlines()) == 1
