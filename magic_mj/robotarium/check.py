@@ -96,8 +96,12 @@ def run_simulator(export_dir, episodes: int, *, seed: int = 0, barrier: bool | N
         for e in range(episodes):
             clear_simulator_errors()
             with contextlib.redirect_stdout(null):  # call_at_scripts_end prints a report per episode
-                out.append(main.run_episode(seed=seed + e, show_figure=False, sim_in_real_time=False,
-                                            use_barrier=barrier, deterministic=deterministic, record=record))  # fmt: skip
+                res = main.run_episode(seed=seed + e, show_figure=False, sim_in_real_time=False,
+                                       use_barrier=barrier, deterministic=deterministic, record=True)  # fmt: skip
+            res["clean_iterations"] = clean_iterations(res["poses"][: len(res["commands"])], res["commands"])
+            if not record:
+                res.pop("poses"), res.pop("commands")
+            out.append(res)
     return out
 
 
@@ -123,7 +127,8 @@ def trajectory_robotarium_counts(env, qpos: np.ndarray, control_steps: np.ndarra
     qpos: [episodes, T, nq] after each control step (frozen after the end); control_steps:
     [episodes] live control steps. The Robotarium checks the poses before each step: the episode's
     start, then qpos[:, :steps - 1]. Starts never violate a check (spawns keep robots >= 0.16 m apart
-    and inside the arena), so the counts over qpos[:, :steps - 1] are the episode's.
+    and inside the arena), so the counts over qpos[:, :steps - 1] are the episode's. "sim/clean":
+    control steps with neither a boundary nor a collision error.
     """
     import jax
     import jax.numpy as jnp
@@ -138,9 +143,12 @@ def trajectory_robotarium_counts(env, qpos: np.ndarray, control_steps: np.ndarra
         c = feasibility.step_counts(poses, jnp.zeros((n, 2)), profile=prof)
         return c["boundary"], c["collision"]
 
-    per_step = jax.jit(jax.vmap(jax.vmap(one)))(jnp.asarray(qpos))
-    live = np.arange(qpos.shape[1])[None, :] < (np.asarray(control_steps)[:, None] - 1)
-    return {f"sim/{k}": np.sum(np.asarray(v) * live, axis=1) for k, v in zip(("boundary", "collision"), per_step, strict=True)}
+    boundary, collision = (np.asarray(v) for v in jax.jit(jax.vmap(jax.vmap(one)))(jnp.asarray(qpos)))
+    steps = np.asarray(control_steps)
+    live = np.arange(qpos.shape[1])[None, :] < (steps[:, None] - 1)
+    dirty = np.sum(((boundary > 0) | (collision > 0)) & live, axis=1)
+    return {"sim/boundary": np.sum(boundary * live, axis=1), "sim/collision": np.sum(collision * live, axis=1),
+            "sim/clean": steps - dirty}  # fmt: skip
 
 
 class _QposOnly:
@@ -171,6 +179,11 @@ def compare(sim: list[dict], mj: dict[str, np.ndarray]) -> dict[str, Any]:
             rows[extra] = {"robotarium": _stats([r[extra] for r in sim]), "magic_mj": _stats(mj[extra])}
     iters = [r["iterations"] for r in sim]
     rows["control_steps"] = {"robotarium": _stats(iters), "magic_mj": _stats(mj["control_steps"])}
+    if "sim/clean" in mj:  # share of steps with neither a boundary nor a collision error
+        rows["feasible_step_share"] = {
+            "robotarium": _stats([r["clean_iterations"] / max(r["iterations"], 1) for r in sim]),
+            "magic_mj": _stats(mj["sim/clean"] / np.maximum(mj["control_steps"], 1)),
+        }
     return rows
 
 
@@ -237,6 +250,24 @@ def replay_counts(poses: np.ndarray, commands: np.ndarray) -> dict[str, dict[str
         r._validate(errors)
     sim = {k: int(errors.get(k, 0)) for k, _ in KEYS}
     return {"robotarium": sim, "magic_mj": magic_mj_counts(poses, checked)}
+
+
+def clean_iterations(poses: np.ndarray, commands: np.ndarray) -> int:
+    """Iterations of a trajectory (poses [T, n, 3], commands [T, n, 2]) in which the simulator's own
+    `_validate` finds neither a boundary nor a collision error (the errors that reject an
+    experiment; the actuator one only reports a threshold)."""
+    import rps.robotarium as robotarium
+
+    t_len, n = np.shape(poses)[:2]
+    with _headless():
+        r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=np.asarray(poses[0]).T.copy())
+    clean = 0
+    for t in range(t_len):
+        r.poses = np.asarray(poses[t]).T.copy()
+        r.set_velocities(np.arange(n), np.asarray(commands[t]).T.copy())
+        errors = r._validate({})
+        clean += not (errors.get("boundary", 0) or errors.get("collision", 0))
+    return clean
 
 
 def magic_mj_counts(poses: np.ndarray, commands: np.ndarray, profile: str = SIMULATOR_PROFILE) -> dict[str, int]:

@@ -30,6 +30,7 @@ def test_magic_mj_counts_equal_the_simulators_on_the_exported_trajectory(episode
     counts = check.replay_counts(episode["poses"][: len(episode["commands"])], episode["commands"])
     assert counts["magic_mj"] == counts["robotarium"]
     assert counts["robotarium"] == episode["errors"]  # the replay is what the simulator counted live
+    assert (episode["clean_iterations"] == episode["iterations"]) == (counts["robotarium"]["collision"] == 0 == counts["robotarium"]["boundary"])
 
 
 def test_magic_mj_counts_equal_the_simulators_when_every_check_fires():
@@ -62,6 +63,7 @@ def test_mjx_trajectory_counts_are_the_replayed_ones():
     want = check.magic_mj_counts(poses[: steps - 1], np.zeros((steps - 1, 5, 2)))
     assert counts["sim/collision"][0] == want["collision"] >= steps - 1
     assert counts["sim/boundary"][0] == want["boundary"] > 0
+    assert counts["sim/clean"][0] == 1  # only the start: a collision in every later step
 
 
 def test_robotarium_check_cli_reports_both_side_by_side(exported, capsys):
