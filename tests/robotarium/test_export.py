@@ -113,3 +113,10 @@ def test_template_is_what_the_export_writes(exported):
     here = pathlib.Path(export.__file__).parent
     assert (exported / "main.py").read_text() == (here / "template" / "main.py").read_text()
     assert (exported / "world.py").read_text() == (here / "world.py").read_text()
+
+
+@pytest.mark.parametrize("cmd, flag", [("export-robotarium", "--barrier"), ("robotarium-check", "--episodes")])
+def test_robotarium_commands_have_help(cmd, flag, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main([cmd, "--help"])
+    assert e.value.code == 0 and flag in capsys.readouterr().out
