@@ -10,7 +10,7 @@ with `magic_mj.media` (MP4 / GIF writing, tiling; its names are re-exported here
 
 Speed: on a CPU (Mesa llvmpipe) the rasterizer dominates. The default `quality="fast"` renders
 without multisampling and with coarser tessellation of curved geoms, and vision rings are GL lines
-(a ring of 48 capsules per robot cost more than the whole scene); docs/physics.md gives frames/s.
+(a ring of 48 capsules per robot cost more than the whole scene); docs/rendering.md gives frames/s.
 
 Headless GL: MuJoCo picks its OpenGL backend from MUJOCO_GL once, when `mujoco` is first
 imported. This module therefore imports `mujoco` lazily (importing it has no side effects) and
@@ -315,7 +315,7 @@ class EpisodeRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.view_height)
         if quality == "fast":
-            # What a CPU rasterizer pays for (measured in docs/physics.md's render section).
+            # What a CPU rasterizer pays for most (docs/rendering.md).
             model.vis.quality.offsamples = 0
             model.vis.quality.numslices = min(int(model.vis.quality.numslices), 12)
             model.vis.quality.numstacks = min(int(model.vis.quality.numstacks), 6)

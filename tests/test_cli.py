@@ -54,20 +54,20 @@ def test_train_refuses_unknown_learner_at_parse_time():
 # --- happy paths: every command runs, in-process, on tiny settings; --json output parses --------
 
 TINY = {"max_steps": 3, "decision_every": 1, "kind": "discrete"}
+"""pursuit-2 overrides: three 0.033 s decisions, so a render compiles and runs in seconds."""
 
 
 @pytest.fixture(scope="module")
 def policy_dir(tmp_path_factory):
-    """A run directory of an untrained MAGIC policy on pursuit-2 (recipe.json + params.msgpack, the
-    exported layout): what eval, render and robustness read, without training."""
+    """A run directory of an untrained MAGIC policy on toy-comm (recipe.json + params.msgpack, the
+    exported layout): what eval and robustness read, without training or compiling MJX."""
     import jax
     from flax import serialization
 
     from magic_mj import fileio, runs
 
     d = tmp_path_factory.mktemp("policy")
-    recipe = runs.Recipe.from_dict({"task": "pursuit-2", "method": "magic", "task_overrides": TINY,
-                                    "policy_overrides": {"hid_size": 8}})  # fmt: skip
+    recipe = runs.Recipe.from_dict({"task": "toy-comm", "method": "magic", "policy_overrides": {"hid_size": 8}})
     exp = runs.assemble(recipe)
     params = exp.policy.init(jax.random.key(0), exp.env.n_agents)
     runs.write_recipe(d, exp.recipe)
@@ -88,12 +88,13 @@ def run_cli(capsys, *args):
 def test_eval_of_a_run_prints_json(policy_dir, capsys):
     out = run_cli(capsys, "eval", "--run", policy_dir, "--episodes", 2, "--batch", 2, "--mode", "deterministic", "--json")
     result = json.loads(out)
-    assert result["task"] == "pursuit-2" and result["results"]["deterministic"]["episodes"] == 2
+    assert result["task"] == "toy-comm" and result["results"]["deterministic"]["episodes"] == 2
     assert 0 <= result["results"]["deterministic"]["success"]["mean"] <= 1
 
 
-def test_render_writes_a_video_and_says_so_in_json(policy_dir, tmp_path, capsys):
-    out = run_cli(capsys, "render", "--run", policy_dir, "--out", tmp_path / "v.mp4", "--width", 96, "--height", 64, "--json")
+def test_render_writes_a_video_and_says_so_in_json(tmp_path, capsys):
+    out = run_cli(capsys, "render", "--policy", "scripted", "--task", "pursuit-2", "--out", tmp_path / "v.mp4",
+                  "--width", 96, "--height", 64, "--json", "--task-override", *(f"{k}={v}" for k, v in TINY.items()))  # fmt: skip
     info = json.loads(out)
     assert info["frames"] == 3 and (tmp_path / "v.mp4").stat().st_size > 0  # 3 decisions of 1 control step
 
@@ -117,7 +118,7 @@ def test_export_policy_round_trips(policy_dir, tmp_path):
 
     dest = runs.export_policy(policy_dir, tmp_path / "exported")
     again = runs.load_run(dest)
-    assert again.recipe == runs.read_run_recipe(policy_dir) and again.env.name == "pursuit-2"
+    assert again.recipe == runs.read_run_recipe(policy_dir) and again.env.name == "toy-comm"
 
 
 def test_demo_renders_the_shipped_policy(tmp_path, capsys):
@@ -135,7 +136,6 @@ def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):
 
 def test_json_output_is_clean_in_a_fresh_process():
     """No line from mujoco-mjx's optional Warp backend ("Failed to import warp") on stdout."""
-    proc = cli("eval", "--policy", "random", "--task", "pursuit-2", "--episodes", "1", "--task-override",
-               "max_steps=2", "decision_every=1", "--json")  # fmt: skip
+    proc = cli("eval", "--policy", "random", "--task", "toy-comm", "--episodes", "1", "--json")
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["algo"] == "random"
