@@ -23,6 +23,7 @@ from typing import Literal
 
 import tyro
 
+from magic_mj.multitask_cli import TrainMultitask, ZeroShot, cmd_train_multitask, cmd_zeroshot
 from magic_mj.robotarium.commands import (
     ExportRobotarium,
     RobotariumCheck,
@@ -325,6 +326,8 @@ COMMANDS = {
     "demo": (Demo, cmd_demo),
     "robustness": (Robustness, cmd_robustness),
     "bench": (Bench, cmd_bench),
+    "train-multitask": (TrainMultitask, cmd_train_multitask),
+    "zeroshot": (ZeroShot, cmd_zeroshot),
     "export-robotarium": (ExportRobotarium, cmd_export_robotarium),
     "robotarium-check": (RobotariumCheck, cmd_robotarium_check),
 }

@@ -116,6 +116,13 @@ class MetaEnv(Env):
         """The wrapped task's current state."""
         return state.task.inner.replace(physics=state.physics)
 
+    @property
+    def randomization(self):
+        return self.env.randomization
+
+    def agent_end(self, state: EnvState) -> jax.Array:
+        return self.env.agent_end(self.inner_state(state))
+
     def _meta_obs(self, inner: EnvState, action=None, reward=None, done=None) -> jax.Array:
         """inner.obs with [a^{t-1}, r^{t-1}, d^{t-1}] appended (zeros when action is None)."""
         if not self.config.meta_state:
@@ -175,7 +182,7 @@ class PaddedEnv(Env):
     def __init__(self, env: Env, n_agents: int):
         if n_agents < env.n_agents:
             raise ValueError(f"PaddedEnv: cannot pad {env.name}'s {env.n_agents} agent rows to fewer ({n_agents})")
-        self.env = env
+        self.env, self.config = env, env.config
         self.name = env.name
         self.inner_name = env.name
         self.n_agents = n_agents
@@ -195,6 +202,13 @@ class PaddedEnv(Env):
         """The wrapped task's state (its own rows)."""
         n = self.n_real
         return state.replace(obs=state.obs[:n], alive=state.alive[:n], reward=state.reward[:n])
+
+    @property
+    def randomization(self):
+        return self.env.randomization
+
+    def agent_end(self, state: EnvState) -> jax.Array:
+        return self._pad(self.env.agent_end(self.inner_state(state)))
 
     def _reset(self, key: jax.Array) -> EnvState:
         return self._padded(self.env.reset(key))
