@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         "results": rows,
     }
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result))  # one line: eval/gpu_call_all.sh keeps the last line
     else:
         print(f"MUJOCO_GL={backend}  GL renderer: {rows[0]['gl_renderer'] if rows else '?'}")
         print(f"{'quality':<8} {'camera':<12} {'mode':<5} {'size':>9} {'frames/s':>9} {'cpu ms/frame':>13}")

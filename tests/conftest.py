@@ -8,7 +8,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from magic_mj.platform import pin_single_core_on_cpu_hosts  # noqa: E402
 
-# XLA:CPU can deadlock on batched MJX over several cores; see magic_mj/platform.py.
+# XLA:CPU can deadlock on batched MJX over several cores; see magic_mj/platform.py. Under
+# pytest-xdist (the README's `-n 2`), worker gwK takes core K of the cores the session started
+# with (remembered before the controller process pins itself), so the workers never share one.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if hasattr(os, "sched_setaffinity") and not os.environ.get("MAGIC_MJ_ALL_CORES"):
+    _cores = os.environ.setdefault("MAGIC_MJ_TEST_CORES", ",".join(map(str, sorted(os.sched_getaffinity(0)))))
+    if _WORKER.startswith("gw"):
+        _cores = [int(c) for c in _cores.split(",")]
+        os.sched_setaffinity(0, {_cores[int(_WORKER[2:]) % len(_cores)]})
 pin_single_core_on_cpu_hosts()
 
 import jax  # noqa: E402

@@ -10,6 +10,8 @@ import subprocess
 import sys
 import tarfile
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -27,12 +29,12 @@ def call(tmp_path, timeout=900, **env):
     return p.returncode, text, out
 
 
-def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
-    rc, text, out = call(tmp_path)
+def check_call(rc, text, out, runs):
+    """Every stage and the named runs passed, and what comes back is packed within the limits."""
     assert rc == 0, text[-4000:]
     status = (out / "status.txt").read_text()
-    for line in ("bench", "policies", "render", "train-soccer-magic", "train-pp-magic-s0", "train-tj-easy-magic-s0",
-                 "eval-soccer-magic", "video-soccer-magic", "export-soccer-magic", "export-pp-magic-s0"):  # fmt: skip
+    for line in ("bench", "policies", "render", "eval-soccer-magic", "video-soccer-magic", "export-soccer-magic",
+                 *(f"train-{r}" for r in runs), *(f"export-{r}" for r in runs)):  # fmt: skip
         assert f"\n{line} rc=0 " in f"\n{status}", status
     assert "all stages passed" in status
     # What the device may bring back: at most 8 files, each at most 16 MiB, no deeper folders.
@@ -42,7 +44,8 @@ def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
     with tarfile.open(out / "bench.tgz") as t:
         rows = [json.loads(line) for line in t.extractfile("./bench.jsonl").read().decode().splitlines()]
         assert rows and rows[0]["control_steps_per_s"] > 0 and rows[0]["cpu_mujoco_control_steps_per_s"] > 0
-        assert json.loads(t.extractfile("./render.json").read())
+        render = json.loads(t.extractfile("./render.json").read())
+        assert render["results"] and render["results"][0]["frames"] == 2
     with tarfile.open(out / "runs.tgz") as t:
         names = t.getnames()
         ev = json.loads(t.extractfile("runs/eval-soccer-magic.json").read())
@@ -52,6 +55,18 @@ def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
         assert "exports/soccer-magic/params.msgpack" in t.getnames()
     with tarfile.open(out / "videos.tgz") as t:
         assert any(n.endswith("soccer-magic.gif") and t.getmember(n).size > 0 for n in t.getnames())
+
+
+def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
+    """Every stage, with one robot-task run (MJX: train, eval, video, export) and one grid run."""
+    runs = ("soccer-magic", "pp-magic-s0")
+    check_call(*call(tmp_path, ONLY=" ".join(runs)), runs)
+
+
+@pytest.mark.slow
+def test_dry_run_of_the_default_runs(tmp_path):
+    """The call as it runs by default in a dry run: a robot task, grid predator-prey and traffic junction."""
+    check_call(*call(tmp_path), ("soccer-magic", "pp-magic-s0", "tj-easy-magic-s0"))
 
 
 def test_a_failed_stage_is_loud_and_fails_the_call(tmp_path):
