@@ -22,7 +22,7 @@ if [ -n "${REV:-}" ]; then
   [ -d "$SRC" ] || { mkdir -p "$SRC.tmp" && git archive "$REV" | tar -x -C "$SRC.tmp" && mv "$SRC.tmp" "$SRC"; } || exit 1
   export PYTHONPATH="$SRC${PYTHONPATH:+:$PYTHONPATH}"
 fi
-cd "$SRC"  # python -m puts the current directory first on sys.path
+cd "$SRC"  # python -m imports the package from the current directory first
 echo "$(date -Is) code: $($PY -c 'import magic_mj; print(magic_mj.__file__)' 2>/dev/null)"
 dirs=()
 for s in $SEEDS; do

@@ -15,19 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from mujoco import mjx
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from mujoco import mjx  # noqa: E402
-
-from magic_mj import robot, scene  # noqa: E402
-from magic_mj.physics import CpuPhysics, Physics  # noqa: E402
+from magic_mj import robot, scene
+from magic_mj.physics import CpuPhysics, Physics
 
 FULL = robot.MAX_WHEEL_SPEED
 SPREAD = [[-1.2, 0.6, 0.0], [0.5, 0.5, 0.3], [-0.5, -0.5, 0.0], [1.0, -0.5, 0.0], [0.0, 0.0, 0.0]]

@@ -15,15 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from magic_mj import robot, scene  # noqa: E402
-from magic_mj.physics import CpuPhysics  # noqa: E402
+from magic_mj import robot, scene
+from magic_mj.physics import CpuPhysics
 
 
 def poses_qpos(sc, poses, ball):

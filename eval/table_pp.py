@@ -12,11 +12,12 @@ thesis's numbers beside ours.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import pathlib
 from collections import defaultdict
+
+from magic_mj.results import find_runs, mean_se, run_log, smooth
 
 THESIS = {  # Table 3.1, steps taken (mean +- SE over 5 seeds)
     "grid-pp-medium": {"magic": (12.72, 0.03), "commnet": (13.16, 0.04), "ic3net": (15.60, 0.35),
@@ -26,39 +27,7 @@ THESIS = {  # Table 3.1, steps taken (mean +- SE over 5 seeds)
 }  # fmt: skip
 
 
-def load(run: pathlib.Path):
-    recipe = json.loads((run / "recipe.json").read_text())
-    with open(run / "metrics.csv", newline="") as f:
-        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
-    return recipe["task"], recipe["method"], rows
-
-
-def find_runs(paths, needs=("recipe.json", "metrics.csv")) -> list[pathlib.Path]:
-    """Each path that is a run directory (holds every file in `needs`), else its children that are."""
-    def is_run(d: pathlib.Path) -> bool:
-        return all((d / name).is_file() for name in needs)
-
-    dirs: list[pathlib.Path] = []
-    for p in map(pathlib.Path, paths):
-        dirs += [p] if is_run(p) else sorted(q for q in p.iterdir() if is_run(q))
-    return dirs
-
-
-def mean_se(xs) -> tuple[float, float]:
-    """Mean and standard error of the mean over seeds (nan where undefined)."""
-    n = len(xs)
-    if not n:
-        return math.nan, math.nan
-    m = sum(xs) / n
-    return m, (math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1)) / math.sqrt(n)) if n > 1 else math.nan
-
-
-def smooth(values, window=10):
-    out = []
-    for i in range(len(values)):
-        chunk = [v for v in values[max(0, i - window + 1) : i + 1] if math.isfinite(v)]
-        out.append(sum(chunk) / len(chunk) if chunk else math.nan)
-    return out
+load = run_log  # (task, method, metrics rows) of a run directory
 
 
 def main() -> None:

@@ -14,12 +14,10 @@ import argparse
 import json
 import math
 import pathlib
-import sys
 from collections import defaultdict
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from table_pp import find_runs, load, mean_se, smooth  # noqa: E402
+from magic_mj.results import find_runs, mean_se, smooth
+from magic_mj.results import run_log as load
 
 THESIS = {  # Table 3.2, success % (mean +- SE)
     "grid-tj-easy": {"magic": (99.9, 0.1), "commnet": (99.3, 0.6), "ic3net": (97.8, 1.0), "tarmac": (84.8, 4.5), "gacomm": (95.9, 0.1)},

@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from magic_mj.learn import checkpoint as ckpt_lib
+from magic_mj.learn import distributed
 from magic_mj.learn.logger import RunLogger
 from magic_mj.learn.rollout import LinkMaskFn
 from magic_mj.learn.train import RESUMABLE_FIELDS, TrainConfig, TrainState, config_to_dict, make_train
@@ -126,7 +127,8 @@ def run_training(
             state = jax.jit(fns.init)(jax.random.key(config.seed))
             start = (0, 0)
         state = place_on_devices(config, state)
-        ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
+        if distributed.is_writer():
+            ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
         return _loop(config, fns, state, start, out, ckpt, meta, progress, callbacks)
     finally:
         ckpt.close()
@@ -137,8 +139,6 @@ def place_on_devices(config: TrainConfig, state: TrainState) -> TrainState:
     n = config.num_devices or jax.device_count()
     if n <= 1:
         return state
-    from magic_mj.learn import distributed
-
     if n > jax.device_count():
         raise ValueError(f"num_devices={n} but only {jax.device_count()} devices are visible")
     mesh = distributed.make_mesh(jax.devices()[:n])
@@ -151,7 +151,10 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
     from tqdm.auto import tqdm
 
     start, start_steps = start_at
-    logger = RunLogger(out, start, config.steps_per_update, start_env_steps=start_steps)
+    # On several hosts every process runs the loop (the update is one SPMD program) and saves its
+    # part of the checkpoint; only the writer (process 0) writes the logs and the summary.
+    writer = distributed.is_writer()
+    logger = RunLogger(out, start, config.steps_per_update, start_env_steps=start_steps, write=writer)
     total = config.num_updates
     chunk_fns: dict[int, Any] = {}
     compile_s = 0.0
@@ -205,7 +208,8 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
         logger.close()
 
     summary = _summary(meta, logger, u, steps, start, start_steps, stop, compile_s, train_s)
-    ckpt_lib.atomic_write_text(out / "summary.json", ckpt_lib.dumps(summary))
+    if writer:
+        ckpt_lib.atomic_write_text(out / "summary.json", ckpt_lib.dumps(summary))
     return summary
 
 

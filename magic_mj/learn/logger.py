@@ -32,11 +32,12 @@ class RunLogger:
     """CSV + TensorBoard + JSON summary + learning-curve PNG for one run directory."""
 
     def __init__(self, out_dir: pathlib.Path, start_update: int, steps_per_update: int,
-                 start_env_steps: int | None = None):  # fmt: skip
-        from tensorboardX import SummaryWriter
-
+                 start_env_steps: int | None = None, write: bool = True):  # fmt: skip
+        """write=False (a process other than the writer of a multi-host run, see
+        `distributed.is_writer`): rows are kept in memory for the summary, no file is touched."""
         self.out_dir = out_dir
         self.csv_path = out_dir / "metrics.csv"
+        self.write = write
         self.rows: list[dict[str, float]] = []
         if start_update > 0 and self.csv_path.exists():
             # Rows logged after the checkpoint we resume from are recomputed; drop them.
@@ -47,6 +48,9 @@ class RunLogger:
                     if float(r["update"]) <= start_update
                 ]
         self.columns: list[str] | None = list(self.rows[0]) if self.rows else None
+        self.tb = None
+        if not write:
+            return
         if self.columns is not None:
             self._rewrite_csv()
         else:
@@ -54,6 +58,8 @@ class RunLogger:
         if start_env_steps is None:
             start_env_steps = start_update * steps_per_update
         purge = start_env_steps + 1 if start_update > 0 else None
+        from tensorboardX import SummaryWriter
+
         self.tb = SummaryWriter(str(out_dir / "tb"), purge_step=purge)
 
     def _rewrite_csv(self) -> None:
@@ -65,6 +71,9 @@ class RunLogger:
         os.replace(tmp, self.csv_path)
 
     def log(self, row: dict[str, float]) -> None:
+        if not self.write:
+            self.rows.append(row)
+            return
         if self.columns is None:
             self.columns = list(row)
             with open(self.csv_path, "w", newline="") as f:
@@ -78,11 +87,12 @@ class RunLogger:
                 self.tb.add_scalar(f"train/{k}", v, global_step=step)
 
     def flush(self) -> None:
-        self.tb.flush()
+        if self.tb is not None:
+            self.tb.flush()
 
     def plot(self) -> pathlib.Path | None:
         """Learning curves against env steps (matplotlib's object API: no global pyplot state)."""
-        if not self.rows:
+        if not self.rows or not self.write:
             return None
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -106,4 +116,5 @@ class RunLogger:
         return path
 
     def close(self) -> None:
-        self.tb.close()
+        if self.tb is not None:
+            self.tb.close()

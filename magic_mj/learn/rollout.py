@@ -21,20 +21,18 @@ Shapes: B = num_envs, A = n_agents, T = steps, R = policy.n_rounds.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from magic_mj.acting import LinkMaskFn, graph_density, policy_step, tree_where  # noqa: F401  (public here too)
+from magic_mj.acting import initial_carry as batched_initial_carry
 from magic_mj.policies import heads
-from magic_mj.policies.base import Policy, PolicyOutput
+from magic_mj.policies.base import Policy
 from magic_mj.spaces import ActionSpec
 from magic_mj.tasks.base import Env, EnvState
-
-LinkMaskFn = Callable[[jax.Array, EnvState], jax.Array]
-"""(key, one env's state) -> [A, A] link mask in {0, 1} (rows receivers); vmapped over envs."""
 
 
 @struct.dataclass
@@ -102,67 +100,6 @@ class Trajectory:
             init_carry=jax.tree.map(lambda x: x[idx], self.init_carry),
             last_value=self.last_value[idx],
         )
-
-
-def tree_where(mask: jax.Array, on_true: Any, on_false: Any) -> Any:
-    """Per-env select between two pytrees whose leaves lead with the axis of `mask` [B]."""
-
-    def pick(a, b):
-        m = mask.reshape(mask.shape + (1,) * (a.ndim - mask.ndim))
-        return jnp.where(m, a, b)
-
-    return jax.tree.map(pick, on_true, on_false)
-
-
-def batched_initial_carry(policy: Policy, n_agents: int, num_envs: int) -> Any:
-    """policy.initial_carry broadcast to [num_envs, ...]."""
-    carry = policy.initial_carry(n_agents)
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (num_envs, *x.shape)), carry)
-
-
-def policy_step(
-    policy: Policy,
-    params: Any,
-    obs: jax.Array,
-    alive: jax.Array,
-    carry: Any,
-    keys: jax.Array,
-    *,
-    comm_action: jax.Array | None = None,
-    link_mask: jax.Array | None = None,
-    message_noise: float | jax.Array = 0.0,
-    deterministic: bool = False,
-) -> tuple[PolicyOutput, Any]:
-    """policy.apply vmapped over envs: obs [B, A, O], alive [B, A], keys [B], comm_action [B, A]."""
-
-    def one(o, a, c, k, ca, lm):
-        return policy.apply(
-            params,
-            o,
-            a,
-            c,
-            k,
-            comm_action=ca,
-            link_mask=lm,
-            message_noise=message_noise,
-            deterministic=deterministic,
-        )
-
-    in_axes = (0, 0, 0, 0, None if comm_action is None else 0, None if link_mask is None else 0)
-    return jax.vmap(one, in_axes=in_axes)(obs, alive, carry, keys, comm_action, link_mask)
-
-
-def graph_density(graphs: jax.Array, alive: jax.Array) -> jax.Array:
-    """[..., R] share of possible edges between distinct alive agents present in each round.
-
-    graphs: [..., R, A, A]; alive: [..., A]. Self-loops don't count; envs with fewer than two
-    alive agents have no possible edge and get density 0.
-    """
-    a = alive.astype(graphs.dtype)
-    n = a.shape[-1]
-    pairs = a[..., :, None] * a[..., None, :] * (1.0 - jnp.eye(n, dtype=graphs.dtype))
-    used = (graphs * pairs[..., None, :, :]).sum((-2, -1))
-    return used / jnp.maximum(pairs.sum((-2, -1)), 1.0)[..., None]
 
 
 def _reset_batch(env: Env, keys: jax.Array) -> EnvState:

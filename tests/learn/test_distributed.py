@@ -55,3 +55,23 @@ def test_four_devices_give_the_one_device_update():
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
     assert "reinforce max" in proc.stdout and "ppo max" in proc.stdout and "uneven:" in proc.stdout
+
+
+def test_only_the_writer_process_writes_logs(tmp_path):
+    """A process other than process 0 of a multi-host run keeps its rows for the summary but
+    writes no metrics.csv, TensorBoard file or plot (the writer's files are not raced)."""
+    from magic_mj.learn.logger import RunLogger
+
+    rows = [{"update": float(u), "env_steps": 100.0 * u, "time_s": 1.0 * u, "return": -1.0} for u in (1, 2)]
+    quiet = RunLogger(tmp_path / "other", 0, 100, write=False)
+    (tmp_path / "other").mkdir()
+    for r in rows:
+        quiet.log(r)
+    quiet.flush(), quiet.plot(), quiet.close()
+    assert quiet.rows == rows and list((tmp_path / "other").iterdir()) == []
+    loud = RunLogger(tmp_path, 0, 100)
+    for r in rows:
+        loud.log(r)
+    assert loud.plot() is not None
+    loud.close()
+    assert (tmp_path / "metrics.csv").read_text().count("\n") == 3 and (tmp_path / "tb").is_dir()

@@ -1,0 +1,45 @@
+"""eval/table_pp.py (Table 3.1) and eval/table_tj.py (Table 3.2) on hand-made runs: the best
+10-row-smoothed value per run, mean +- standard error over seeds, the thesis's number beside it."""
+
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def fake_run(d: pathlib.Path, task: str, method: str, column: str, values: list[float]) -> None:
+    d.mkdir(parents=True)
+    (d / "recipe.json").write_text(json.dumps({"task": task, "method": method}))
+    lines = [f"update,env_steps,time_s,{column}"]
+    lines += [f"{10 * (i + 1)},{1000 * (i + 1)},{i + 1},{v}" for i, v in enumerate(values)]
+    (d / "metrics.csv").write_text("\n".join(lines) + "\n")
+
+
+def run_script(name: str, runs: pathlib.Path, out: pathlib.Path) -> dict:
+    p = subprocess.run([sys.executable, "-m", f"eval.{name}", "--runs", str(runs), "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert out.with_suffix(".md").is_file() and out.with_suffix(".png").stat().st_size > 1000
+    return json.loads(out.with_suffix(".json").read_text())
+
+
+def test_table_3_1_takes_each_seeds_best_smoothed_steps(tmp_path):
+    # Seed 0 falls from 40 to 13, seed 1 to 14; a 10-row trailing mean ends at the last ten rows' mean.
+    fake_run(tmp_path / "runs/s0", "grid-pp-medium", "magic", "steps_taken", [40.0] * 5 + [13.0] * 10)
+    fake_run(tmp_path / "runs/s1", "grid-pp-medium", "magic", "steps_taken", [40.0] * 5 + [14.0] * 10)
+    fake_run(tmp_path / "runs/tj", "grid-tj-easy", "magic", "success", [0.5] * 3)  # not a pp run: skipped
+    row = run_script("table_pp", tmp_path / "runs", tmp_path / "out/t31")["grid-pp-medium/magic"]
+    assert row["seeds"] == 2 and sorted(row["best_steps_taken"]) == [13.0, 14.0]
+    assert math.isclose(row["mean"], 13.5) and math.isclose(row["se"], 0.5)
+    assert row["thesis"] == [12.72, 0.03] and row["env_steps"] == 15000
+
+
+def test_table_3_2_reports_success_beside_the_thesis(tmp_path):
+    fake_run(tmp_path / "runs/s0", "grid-tj-easy", "magic", "success", [0.2] * 5 + [0.9] * 10)
+    row = run_script("table_tj", tmp_path / "runs", tmp_path / "out/t32")["grid-tj-easy/magic"]
+    assert math.isclose(row["best_success_pct"][0], 90.0) and row["thesis"] == [99.9, 0.1]
+    # The smoothed curve first comes within 1% of its best at the 15th row (update 150 = 15 epochs).
+    assert row["epochs_to_converge"] == [15.0]
