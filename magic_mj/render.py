@@ -52,8 +52,10 @@ from magic_mj.media import (  # noqa: F401  (the video side, re-exported for old
 
 QUALITIES = ("fast", "full")
 
-_ARENA_MARGIN = 0.06
-"""m around robot.ARENA_BOUNDS that the fitted top view keeps visible (walls, goal boxes)."""
+_ARENA_MARGIN = 0.12
+"""m around robot.ARENA_BOUNDS that the fitted top view keeps visible: the robot walls
+(scene.ROBOT_WALL_MARGIN = 0.08 m outside the boundary, 2 x scene.WALL_RADIUS = 0.02 m thick), the
+goal boxes, and 0.02 m of floor beyond."""
 
 ROUND_RGBA = overlays.ROUND_RGBA
 

@@ -89,7 +89,9 @@ def test_robots_show_their_team_colour(scene, qpos, top, camera):
 
 
 def test_top_camera_frames_the_whole_arena(top):
-    x0, x1, y0, y1 = (-1.62, 1.62, -1.02, 1.02)  # the walls' outer faces
+    # The robot walls' outer faces: ROBOT_WALL_MARGIN outside the boundary, 2 wall radii thick.
+    m = scene_lib.ROBOT_WALL_MARGIN + 2 * scene_lib.WALL_RADIUS
+    x0, x1, y0, y1 = (-1.6 - m, 1.6 + m, -1.0 - m, 1.0 + m)
     corners = np.array([[x, y, 0.0] for x in (x0, x1) for y in (y0, y1)])
     u, v = top.pixel(corners)
     assert np.all((u >= 0) & (u < W) & (v >= top.strip_height) & (v < H))
