@@ -288,6 +288,27 @@ def check_meta(stored: Mapping[str, Any], current: Mapping[str, Any], ignore: It
         raise ConfigMismatchError("checkpoint belongs to another run configuration:\n  " + "\n  ".join(diffs))
 
 
+def resume_point(ckpt: Checkpointer, meta: Mapping[str, Any], init: Any, key: jax.Array, *, resume: bool,
+                 out: str | os.PathLike, ignore: Iterable[str] = (), unit: str = "update") -> tuple[Any, int, dict] | None:  # fmt: skip
+    """(state, latest step, its meta) of the run in `ckpt` to continue, or None for a fresh start.
+
+    A directory that holds checkpoints without `resume` is refused (OutputDirError); a checkpoint
+    of another configuration (except the `ignore`d fields) raises ConfigMismatchError. `init(key)`
+    builds the state whose structure the checkpoint restores into (traced only, not run)."""
+    latest = ckpt.latest_step()
+    if latest is None:
+        return None
+    if not resume:
+        raise OutputDirError(
+            f"{str(out)!r} already holds checkpoints (latest {unit} {latest}); pass resume=True to "
+            "continue that run or choose another output directory"
+        )
+    saved = ckpt.read_meta(latest)
+    check_meta(saved, meta, ignore=ignore)
+    state, _ = ckpt.restore(jax.eval_shape(init, key), latest)
+    return state, latest, saved
+
+
 def load_meta(run_or_checkpoint_dir: str | os.PathLike, step: int | None = None) -> dict[str, Any]:
     """The JSON meta (config, env and policy descriptions, counters) of a run's checkpoint."""
     with Checkpointer(_checkpoint_dir(run_or_checkpoint_dir), read_only=True) as ckpt:

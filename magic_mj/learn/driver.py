@@ -112,19 +112,13 @@ def run_training(
     meta = run_meta(config, env, policy)
     ckpt = ckpt_lib.Checkpointer(out / "checkpoints", max_to_keep=config.keep_checkpoints)
     try:
-        latest = ckpt.latest_step()
-        if latest is not None and not resume:
-            raise ckpt_lib.OutputDirError(
-                f"{str(out)!r} already holds checkpoints (latest update {latest}); pass resume=True to "
-                "continue that run or choose another output directory"
-            )
-        if latest is not None:
-            saved = ckpt.read_meta(latest)
-            ckpt_lib.check_meta(saved, meta, ignore=RESUMABLE_FIELDS)
-            state, _ = ckpt.restore(jax.eval_shape(fns.init, jax.random.key(config.seed)), latest)
+        key = jax.random.key(config.seed)
+        found = ckpt_lib.resume_point(ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE_FIELDS)
+        if found is not None:
+            state, latest, saved = found
             start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
         else:
-            state = jax.jit(fns.init)(jax.random.key(config.seed))
+            state = jax.jit(fns.init)(key)
             start = (0, 0)
         state = place_on_devices(config, state)
         if distributed.is_writer():

@@ -43,7 +43,6 @@ import json
 import math
 import pathlib
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -196,14 +195,9 @@ def train_config(d: Mapping[str, Any] | None) -> train_lib.TrainConfig:
 
 def load_multitask_recipe(path: str | pathlib.Path) -> MultiTaskRecipe:
     """A recipe from TOML (train/mt-*.toml) or JSON (a run's recipe.json)."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no recipe file at {str(path)!r}")
-    text = path.read_text()
-    try:
-        d = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a valid recipe: {e}") from e
+    from magic_mj.runs import load_recipe_dict
+
+    d = load_recipe_dict(path)
     return MultiTaskRecipe.from_dict(d)
 
 
@@ -530,16 +524,9 @@ def run_multitask(
 def _start_state(recipe, fns, ckpt, meta, resume, out):
     """(state, (round, env steps)) to start from: the latest checkpoint, or fresh (fine-tuned)."""
     key = jax.random.key(recipe.train.seed)
-    latest = ckpt.latest_step()
-    if latest is not None and not resume:
-        raise ckpt_lib.OutputDirError(
-            f"{str(out)!r} already holds checkpoints (latest round {latest}); pass resume=True to continue "
-            "that run or choose another output directory"
-        )
-    if latest is not None:
-        saved = ckpt.read_meta(latest)
-        ckpt_lib.check_meta(saved, meta, ignore=RESUMABLE)
-        state, _ = ckpt.restore(jax.eval_shape(fns.init, key), latest)
+    found = ckpt_lib.resume_point(ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE, unit="round")
+    if found is not None:
+        state, latest, saved = found
         return state, (latest, int(saved.get("env_steps", latest * fns.steps_per_round)))
     state = jax.jit(fns.init)(key)
     if recipe.init_from:
