@@ -88,6 +88,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         f.write(data)
 
 
+def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 80) -> None:
+    """A matplotlib figure as PNG at `path`, written atomically (a reader never sees half a plot)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, suffix: str = ".tmp"):
     """A temporary path beside `path` to write (by any means: a file object, ffmpeg, ...); on

@@ -11,7 +11,6 @@ wheeled model (the transfer check).
 
 from __future__ import annotations
 
-import io
 import json
 import pathlib
 from typing import Any
@@ -104,6 +103,4 @@ def _plot(result: dict[str, Any], path: pathlib.Path, fidelity: str | None) -> N
         title += f" (evaluated on {fidelity})"
     ax.set_title(title)
     ax.legend(fontsize="small")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    fileio.atomic_write_bytes(path, buf.getvalue())
+    fileio.save_figure(fig, path, dpi=100)

@@ -15,7 +15,6 @@ k's mean and standard error over batches), the thesis's Figures 4.3/4.4.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import pathlib
@@ -26,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from magic_mj import fileio
 from magic_mj.acting import initial_carry as batched_initial_carry
 from magic_mj.acting import policy_step, tree_where
 from magic_mj.learn import checkpoint as ckpt_lib
@@ -140,9 +140,7 @@ def plot(result: dict[str, Any], path: pathlib.Path) -> None:
         ax.set_xlabel("episode of the batch")
         if ax.lines:
             ax.legend(fontsize="small")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    ckpt_lib.atomic_write_bytes(path, buf.getvalue())
+    fileio.save_figure(fig, path, dpi=80)
 
 
 def format_table(result: dict[str, Any]) -> str:

@@ -7,14 +7,13 @@ x axis. Writes are append-only during a run; on resume the rows after the checkp
 from __future__ import annotations
 
 import csv
-import io
 import math
 import os
 import pathlib
 
 import numpy as np
 
-from magic_mj.learn import checkpoint as ckpt_lib
+from magic_mj import fileio
 
 _CURVES = (
     ("success", ("success",)),
@@ -110,9 +109,7 @@ class RunLogger:
             if len(ax.lines) > 1:
                 ax.legend(fontsize="small")
         path = self.out_dir / "learning_curves.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=80)
-        ckpt_lib.atomic_write_bytes(path, buf.getvalue())
+        fileio.save_figure(fig, path, dpi=80)
         return path
 
     def close(self) -> None:

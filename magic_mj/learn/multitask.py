@@ -52,6 +52,7 @@ import numpy as np
 import optax
 from flax import struct
 
+from magic_mj import fileio
 from magic_mj.learn import checkpoint as ckpt_lib
 from magic_mj.learn import train as train_lib
 from magic_mj.learn.rollout import RolloutState, Trajectory, refresh_reset_pool, rollout
@@ -674,7 +675,6 @@ def _summary(recipe, logger, meta, r, step_range, start, stop, times, out) -> di
 
 def plot_curves(rows: Sequence[Mapping[str, float]], labels: Sequence[str], path: pathlib.Path) -> None:
     """Per-task success, steps taken and return, and the losses, against env steps (PNG)."""
-    import io
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -693,9 +693,7 @@ def plot_curves(rows: Sequence[Mapping[str, float]], labels: Sequence[str], path
         ax.set_xlabel("env steps")
         if ax.lines:
             ax.legend(fontsize="small")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    ckpt_lib.atomic_write_bytes(path, buf.getvalue())
+    fileio.save_figure(fig, path, dpi=80)
 
 
 @dataclasses.dataclass

@@ -199,18 +199,37 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
     config = json.loads((path / "config.json").read_text())
     barrier = config["run"]["barrier"]["enabled"] if barrier is None else barrier
     deterministic = config["run"]["deterministic"] if deterministic is None else deterministic
-    sim = run_simulator(path, episodes, seed=seed, barrier=barrier, deterministic=deterministic)
+    sim = run_simulator(path, episodes, seed=seed, barrier=barrier, deterministic=deterministic, record=True)
+    same = same_trajectory_counts(sim)
     mj = run_magic_mj(path, episodes, barrier=barrier, deterministic=deterministic, seed=seed)
     summary = {
         "export": str(path), "task": config["task"]["name"], "method": config["policy"]["method"],
         "profile": config["robotarium"]["profile"], "simulator_profile": SIMULATOR_PROFILE, "episodes": episodes, "barrier": bool(barrier),
-        "deterministic": bool(deterministic), "rows": compare(sim, mj),
+        "deterministic": bool(deterministic), "rows": compare(sim, mj), "same_trajectories": same,
     }  # fmt: skip
     if out is not None:
         from magic_mj.learn import checkpoint as ckpt_lib
 
         ckpt_lib.atomic_write_text(out, json.dumps(summary, indent=2))
     return summary
+
+
+def same_trajectory_counts(sim: list[dict[str, Any]]) -> dict[str, Any]:
+    """The simulator's recorded episodes (poses and commands popped from each) through both
+    checkers (`replay_counts`): per check the totals of each side and in how many episodes the
+    two counts are equal; `equal_episodes` counts the episodes in which all three are."""
+    per = []
+    for res in sim:
+        commands = res.pop("commands")
+        per.append(replay_counts(res.pop("poses")[: len(commands)], commands))
+    out: dict[str, Any] = {"episodes": len(per), "equal_episodes": sum(p["robotarium"] == p["magic_mj"] for p in per)}
+    for key, _ in KEYS:
+        out[key] = {
+            "robotarium": sum(p["robotarium"][key] for p in per),
+            "magic_mj": sum(p["magic_mj"][key] for p in per),
+            "equal_episodes": sum(p["robotarium"][key] == p["magic_mj"][key] for p in per),
+        }
+    return out
 
 
 def format_table(summary: dict[str, Any]) -> str:
@@ -221,6 +240,11 @@ def format_table(summary: dict[str, Any]) -> str:
     for name, row in summary["rows"].items():
         a, b = row["robotarium"], row["magic_mj"]
         lines.append(f"  {name:18} {a['mean']:>14.3f} +- {a['se']:<7.3f} {b['mean']:>14.3f} +- {b['se']:<7.3f}")
+    same = summary.get("same_trajectories")
+    if same:
+        totals = ", ".join(f"{k} {same[k]['robotarium']} / {same[k]['magic_mj']}" for k, _ in KEYS)
+        lines.append(f"  the simulator's own trajectories through both checkers: counts equal in "
+                     f"{same['equal_episodes']} of {same['episodes']} episodes (totals simulator / magic_mj: {totals})")  # fmt: skip
     return "\n".join(lines)
 
 

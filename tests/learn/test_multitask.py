@@ -220,12 +220,19 @@ def test_train_multitask_logs_every_task(mt_run):
     assert mt.load_multitask_recipe(run / "multitask.json").labels == ("n4", "n5", "n6")
 
 
-def test_a_checkpoint_of_4_5_6_agents_acts_on_3_and_8(mt_run):
+@pytest.fixture(scope="module")
+def zeroshot_out(mt_run):
+    """The zero-shot test of the tiny run on 3 and 8 predators (its zeroshot.json)."""
     run, _ = mt_run
     out = run / "zeroshot.json"
     p = cli("zeroshot", "--run", run, "--task", "grid-pp-easy:n_predators=3,max_steps=5",
             "grid-pp-easy:n_predators=8,max_steps=5", "--batches", 3, "--episodes", 2, "--out", out)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
+    return out
+
+
+def test_a_checkpoint_of_4_5_6_agents_acts_on_3_and_8(zeroshot_out):
+    out = zeroshot_out
     result = json.loads(out.read_text())
     for label, n in (("max_steps=5,n_predators=3", 3), ("max_steps=5,n_predators=8", 8)):
         r = result["tasks"][label]
@@ -236,7 +243,7 @@ def test_a_checkpoint_of_4_5_6_agents_acts_on_3_and_8(mt_run):
     assert out.with_suffix(".png").stat().st_size > 1000
 
 
-def test_table_scripts_read_the_runs(mt_run, tmp_path):
+def test_table_scripts_read_the_runs(mt_run, zeroshot_out, tmp_path):
     run, _ = mt_run
     for table, family in (("table_4_2", "grid-pp-easy"), ("table_4_4", "grid-pp-easy")):
         p = subprocess.run([sys.executable, f"eval/{table}.py", "--runs", str(run), "--family", family, "--out",
