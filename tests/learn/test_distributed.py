@@ -9,6 +9,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent(
     """
     import jax, numpy as np
@@ -20,7 +22,7 @@ SCRIPT = textwrap.dedent(
     assert jax.device_count() == 4, jax.devices()
     env = make_env("toy-comm")
     policy = ToyPolicy(obs_size=env.obs_size, action_spec=env.action_spec)
-    for learner in ("reinforce", "ppo"):
+    for learner in LEARNERS:
         cfg = TrainConfig.for_learner(learner, num_envs=8, rollout_len=6, total_steps=96, num_devices=1)
         fns = make_train(cfg, env, policy)
         state = jax.jit(fns.init)(jax.random.key(0))
@@ -46,15 +48,23 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_four_devices_give_the_one_device_update():
+def four_devices(learners):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    proc = subprocess.run(
-        [sys.executable, "-c", "from magic_mj.platform import pin_single_core_on_cpu_hosts as p; p()\n" + SCRIPT],
-        env=env, cwd=root, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    head = f"from magic_mj.platform import pin_single_core_on_cpu_hosts as p; p()\nLEARNERS = {learners!r}\n"
+    proc = subprocess.run([sys.executable, "-c", head + SCRIPT], env=env, cwd=root, capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
-    assert "reinforce max" in proc.stdout and "ppo max" in proc.stdout and "uneven:" in proc.stdout
+    assert all(f"{learner} max" in proc.stdout for learner in learners) and "uneven:" in proc.stdout
+
+
+def test_four_devices_give_the_one_device_update():
+    four_devices(("reinforce",))
+
+
+@pytest.mark.slow
+def test_four_devices_give_the_one_device_ppo_update():
+    four_devices(("ppo",))
 
 
 def test_only_the_writer_process_writes_logs(tmp_path):
