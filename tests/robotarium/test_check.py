@@ -75,6 +75,12 @@ def test_robotarium_check_cli_reports_both_side_by_side(exported, capsys):
     for name in ("success", "boundary_errors", "collision_errors", "actuator_errors", "steps_taken"):
         assert set(rows[name]) == {"robotarium", "magic_mj"}
     assert rows["steps_taken"]["robotarium"]["mean"] >= 1 and rows["steps_taken"]["magic_mj"]["mean"] >= 1
+    # The simulator's own trajectories through both checkers: equal counts, episode by episode, and
+    # the same totals as the simulator reported live.
+    same = out["same_trajectories"]
+    assert same["episodes"] == 2 and same["equal_episodes"] == 2
+    for key, row in (("boundary", "boundary_errors"), ("collision", "collision_errors")):
+        assert same[key]["robotarium"] == same[key]["magic_mj"] == round(rows[row]["robotarium"]["total"])
 
 
 def test_robotarium_check_of_a_folder_that_is_no_export_is_one_line(tmp_path, capsys):
