@@ -43,3 +43,21 @@ def test_table_3_2_reports_success_beside_the_thesis(tmp_path):
     assert math.isclose(row["best_success_pct"][0], 90.0) and row["thesis"] == [99.9, 0.1]
     # The smoothed curve first comes within 1% of its best at the 15th row (update 150 = 15 epochs).
     assert row["epochs_to_converge"] == [15.0]
+
+
+def test_robotarium_table_from_the_committed_checks(tmp_path):
+    """eval/robotarium_table.py over the committed robotarium-check results: one row per policy and
+    barrier setting, and the same-trajectory agreement it reports is the files' own."""
+    src = ROOT / "docs/results/robotarium"
+    p = subprocess.run([sys.executable, "-m", "eval.robotarium_table", "--results", str(src), "--out", str(tmp_path / "t")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = [ln for ln in (tmp_path / "t.md").read_text().splitlines()[2:] if ln.startswith("|")]
+    files = sorted(src.glob("*-barrier-*.json"))
+    assert len(rows) == len(files) >= 4
+    for f in files:
+        same = json.loads(f.read_text())["same_trajectories"]
+        assert same["equal_episodes"] == same["episodes"] == 100
+    p = subprocess.run([sys.executable, "-m", "eval.robotarium_table", "--results", str(tmp_path), "--out", str(tmp_path / "u")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode != 0 and "no robotarium-check results" in p.stderr
