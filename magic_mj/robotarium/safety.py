@@ -2,8 +2,9 @@
 exported Robotarium experiments run (`barrier.py` holds the one implementation both use).
 
 A robot task with `safety_filter="cbf"` passes every control step's commanded wheel speeds of all
-its robots through `wheel_filter(...)(poses, wheels)` before the Robotarium's checks, the per-wheel
-clip and the physics, as a Robotarium script calls its barrier certificate before `set_velocities`.
+its robots through `wheel_filter(...)(poses, wheels)` before the Robotarium's checks and the
+physics, as a Robotarium script calls its barrier certificate before `set_velocities`; the filtered
+wheels are clipped per wheel to the robot's limit, as the exported experiment clips them.
 """
 
 from __future__ import annotations
@@ -51,7 +52,10 @@ def wheel_filter(kind: str, cfg: barrier.BarrierConfig | dict | None = None):
 
     def apply(poses: jax.Array, wheels: jax.Array) -> jax.Array:
         out = barrier.filter_wheels(jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32))
-        return out.astype(wheels.dtype)
+        # The certificate's (v, w) may ask more than a wheel can give; clipped per wheel here, as
+        # the exported experiment does before set_velocities, so the wheel-limit check sees what
+        # the robot is sent.
+        return robot.clip_wheels(out).astype(wheels.dtype)
 
     return apply
 

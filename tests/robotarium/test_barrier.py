@@ -48,7 +48,7 @@ def test_jax_filter_equals_the_numpy_one():
     for _ in range(10):
         poses, dxu = _clustered(rng, 5)
         wheels = np.stack([(2 * dxu[:, 0] - 0.105 * dxu[:, 1]) / 0.032, (2 * dxu[:, 0] + 0.105 * dxu[:, 1]) / 0.032], 1)
-        want = barrier.filter_wheels(*NP, barrier.BarrierConfig(), poses, wheels)
+        want = np.clip(barrier.filter_wheels(*NP, barrier.BarrierConfig(), poses, wheels), -12.5, 12.5)
         got = np.asarray(filt(jnp.asarray(poses, jnp.float32), jnp.asarray(wheels, jnp.float32)))
         np.testing.assert_allclose(got, want, atol=2e-3)
 
@@ -76,6 +76,22 @@ def test_filter_keeps_robots_apart_and_inside_the_arena():
     to_wall = np.array([[1.3, 0.0, 0.0]])
     assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=False)[1] > 1.6
     assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=True)[1] < 1.6
+
+
+def test_filtered_wheels_stay_within_the_wheel_limit():
+    """The certificate's (v, w) can ask up to pi rad/s of turn, beyond what the wheels give at speed;
+    the env's filter clips per wheel as the export does, so no filtered command fails the check."""
+    rng = np.random.default_rng(1)
+    apply = jax.jit(safety.wheel_filter("cbf"))
+    worst = 0.0
+    for _ in range(20):
+        poses, _ = _clustered(rng, 5)
+        wheels = rng.choice([-12.5, 12.5], (5, 2))
+        raw = barrier.filter_wheels(np, barrier.numpy_loop, safety.default_config(), poses, wheels)
+        worst = max(worst, float(np.abs(raw).max()))
+        out = np.asarray(apply(jnp.asarray(poses, jnp.float32), jnp.asarray(wheels, jnp.float32)))
+        assert np.abs(out).max() <= magic_mj.robot.MAX_WHEEL_SPEED + 1e-5
+    assert worst > magic_mj.robot.MAX_WHEEL_SPEED  # the unclipped certificate does exceed it
 
 
 def test_bad_settings_are_named():
