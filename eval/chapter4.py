@@ -18,7 +18,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 
 from magic_mj import fileio
-from magic_mj.results import find_runs, mean_se, smooth
+from magic_mj.results import find_runs, mean_se, smooth, write_table
 
 METHOD_NAMES = {"magic": "MT-MAGIC", "tarmac": "MT-TarMAC-IC3Net"}
 
@@ -187,8 +187,5 @@ def table_main(doc: str, default_out: str, family: str, kind: str, metric: str, 
 
 
 def write(out: str, lines: list[str], table: dict) -> None:
-    out_p = pathlib.Path(out)
-    out_p.parent.mkdir(parents=True, exist_ok=True)
-    fileio.atomic_write_text(out_p.with_suffix(".md"), "\n".join(lines) + "\n")
-    fileio.atomic_write_text(out_p.with_suffix(".json"), json.dumps(fileio.json_ready(table), indent=2))
+    write_table(out, lines, table)
     print("\n".join(lines))

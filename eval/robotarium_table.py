@@ -12,6 +12,8 @@ import argparse
 import json
 import pathlib
 
+from magic_mj.results import write_table
+
 ROWS = ("success", "steps_taken", "boundary_errors", "collision_errors", "actuator_errors", "feasible_step_share")
 
 
@@ -19,7 +21,7 @@ def cell(stats: dict) -> str:
     return f"{stats['mean']:.3f} +- {stats['se']:.3f}"
 
 
-def table(results: list[dict]) -> str:
+def table(results: list[dict]) -> list[str]:
     head = ["policy", "barrier", "episodes"] + [f"{r} (sim / MJX)" for r in ROWS] + ["same trajectories: counts equal"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
@@ -28,7 +30,7 @@ def table(results: list[dict]) -> str:
         same = r.get("same_trajectories")
         cells.append(f"{same['equal_episodes']} of {same['episodes']} episodes" if same else "")
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,10 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"no robotarium-check results (*-barrier-*.json) in {args.results}")
     results = [json.loads(f.read_text()) for f in files]
     results.sort(key=lambda r: (r["task"], r["barrier"]))
-    out = pathlib.Path(args.out)
-    out.with_suffix(".md").write_text(table(results))
-    out.with_suffix(".json").write_text(json.dumps(results, indent=2))
-    print(table(results))
+    lines = table(results)
+    write_table(args.out, lines, results)
+    print("\n".join(lines))
     return 0
 
 

@@ -12,12 +12,10 @@ thesis's numbers beside ours.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import pathlib
 from collections import defaultdict
 
-from magic_mj.results import find_runs, mean_se, run_log, smooth
+from magic_mj.results import find_runs, mean_se, run_log, smooth, write_table
 
 THESIS = {  # Table 3.1, steps taken (mean +- SE over 5 seeds)
     "grid-pp-medium": {"magic": (12.72, 0.03), "commnet": (13.16, 0.04), "ic3net": (15.60, 0.35),
@@ -55,10 +53,7 @@ def main() -> None:
                                      "thesis": th, "runs": [r["run"] for r in runs]}  # fmt: skip
         ours = f"{mean:.2f} +- {se:.2f}" if n > 1 else f"{mean:.2f}"
         lines.append(f"| {task} | {method} | {n} | {steps:.3g} | {ours} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    out.with_suffix(".json").write_text(json.dumps(table, indent=2))
+    out = write_table(args.out, lines, table)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

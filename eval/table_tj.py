@@ -11,12 +11,10 @@ Success at convergence is the best training-batch success rate, smoothed over 10
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import pathlib
 from collections import defaultdict
 
-from magic_mj.results import find_runs, mean_se, smooth
+from magic_mj.results import find_runs, mean_se, smooth, write_table
 from magic_mj.results import run_log as load
 
 THESIS = {  # Table 3.2, success % (mean +- SE)
@@ -53,10 +51,7 @@ def main() -> None:
         th = THESIS.get(task, {}).get(method)
         table[f"{task}/{method}"] = {"seeds": len(best), "best_success_pct": best, "mean": m, "se": se, "epochs_to_converge": epochs, "thesis": th}
         lines.append(f"| {task} | {method} | {len(best)} | {m:.1f} +- {se:.1f} | {em:.0f} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    out.with_suffix(".json").write_text(json.dumps(table, indent=2))
+    out = write_table(args.out, lines, table)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

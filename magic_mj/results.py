@@ -4,6 +4,7 @@ the scripts share them by importing magic_mj rather than each other.
     dirs = find_runs(["runs/easy"])                  # run directories, or their children that are
     task, method, rows = run_log(dirs[0])            # recipe.json's task and method, metrics.csv rows
     mean, se = mean_se([13.1, 12.9, 13.4])            # over seeds
+    write_table("docs/results/t", lines, table)       # t.md (the lines) and t.json (the table)
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import math
 import pathlib
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 from magic_mj import fileio
 
@@ -50,4 +52,14 @@ def smooth(values: Sequence[float], window: int = 10) -> list[float]:
     for i in range(len(values)):
         chunk = [v for v in values[max(0, i - window + 1) : i + 1] if math.isfinite(v)]
         out.append(sum(chunk) / len(chunk) if chunk else math.nan)
+    return out
+
+
+def write_table(out: str | pathlib.Path, lines: Sequence[str], table: Any) -> pathlib.Path:
+    """A result table as `<out>.md` (the markdown lines) and `<out>.json` (its data), both written
+    atomically, the folder created; returns `out` as a path."""
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fileio.atomic_write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
+    fileio.atomic_write_text(out.with_suffix(".json"), json.dumps(fileio.json_ready(table), indent=2))
     return out
