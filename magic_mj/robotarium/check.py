@@ -89,7 +89,8 @@ def clear_simulator_errors() -> None:
 def run_simulator(export_dir, episodes: int, *, seed: int = 0, barrier: bool | None = None,
                   deterministic: bool | None = None, record: bool = False) -> list[dict[str, Any]]:  # fmt: skip
     """`episodes` episodes of the exported experiment in the Robotarium simulator (seeds seed,
-    seed + 1, ...); each episode's metrics and simulator error counts."""
+    seed + 1, ...); each episode's metrics, simulator error counts, and `replay`: its recorded
+    trajectory through both checkers (`replay_counts`); `record` keeps the poses and commands."""
     main = load_experiment(export_dir)
     out = []
     with _headless(), open(os.devnull, "w") as null:
@@ -98,7 +99,8 @@ def run_simulator(export_dir, episodes: int, *, seed: int = 0, barrier: bool | N
             with contextlib.redirect_stdout(null):  # call_at_scripts_end prints a report per episode
                 res = main.run_episode(seed=seed + e, show_figure=False, sim_in_real_time=False,
                                        use_barrier=barrier, deterministic=deterministic, record=True)  # fmt: skip
-            res["clean_iterations"] = clean_iterations(res["poses"][: len(res["commands"])], res["commands"])
+            res["replay"] = replay_counts(res["poses"][: len(res["commands"])], res["commands"])
+            res["clean_iterations"] = res["replay"]["clean_iterations"]
             if not record:
                 res.pop("poses"), res.pop("commands")
             out.append(res)
@@ -199,8 +201,8 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
     config = json.loads((path / "config.json").read_text())
     barrier = config["run"]["barrier"]["enabled"] if barrier is None else barrier
     deterministic = config["run"]["deterministic"] if deterministic is None else deterministic
-    sim = run_simulator(path, episodes, seed=seed, barrier=barrier, deterministic=deterministic, record=True)
-    same = same_trajectory_counts(sim)
+    sim = run_simulator(path, episodes, seed=seed, barrier=barrier, deterministic=deterministic)
+    same = same_trajectory_counts([res.pop("replay") for res in sim])
     mj = run_magic_mj(path, episodes, barrier=barrier, deterministic=deterministic, seed=seed)
     summary = {
         "export": str(path), "task": config["task"]["name"], "method": config["policy"]["method"],
@@ -214,14 +216,10 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
     return summary
 
 
-def same_trajectory_counts(sim: list[dict[str, Any]]) -> dict[str, Any]:
-    """The simulator's recorded episodes (poses and commands popped from each) through both
-    checkers (`replay_counts`): per check the totals of each side and in how many episodes the
-    two counts are equal; `equal_episodes` counts the episodes in which all three are."""
-    per = []
-    for res in sim:
-        commands = res.pop("commands")
-        per.append(replay_counts(res.pop("poses")[: len(commands)], commands))
+def same_trajectory_counts(per: list[dict[str, Any]]) -> dict[str, Any]:
+    """Episodes' `replay_counts` (the simulator's recorded trajectories through both checkers)
+    summed: per check the totals of each side and in how many episodes the two counts are equal;
+    `equal_episodes` counts the episodes in which all three are."""
     out: dict[str, Any] = {"episodes": len(per), "equal_episodes": sum(p["robotarium"] == p["magic_mj"] for p in per)}
     for key, _ in KEYS:
         out[key] = {
@@ -256,7 +254,9 @@ def replay_counts(poses: np.ndarray, commands: np.ndarray) -> dict[str, dict[str
     simulator's own `_validate` (after its `set_velocities` thresholding) and through magic_mj's
     `feasibility.trajectory_counts` with the simulator's profile (`SIMULATOR_PROFILE`), on the same
     poses and thresholded commands. -> {"robotarium": counts, "magic_mj": counts}, each with keys
-    boundary, collision, actuator."""
+    boundary, collision, actuator, and "clean_iterations": the iterations in which the simulator
+    finds neither a boundary nor a collision error (the errors that reject an experiment; the
+    actuator one only reports a threshold)."""
     _require_simulator()
     import rps.robotarium as robotarium
 
@@ -267,31 +267,20 @@ def replay_counts(poses: np.ndarray, commands: np.ndarray) -> dict[str, dict[str
         r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=poses[0].T.copy())
     errors: dict[str, Any] = {}
     checked = np.zeros_like(commands)
+    clean = 0
+
+    def rejecting():
+        return errors.get("boundary", 0), errors.get("collision", 0)
+
     for t in range(t_len):
         r.poses = poses[t].T.copy()
         r.set_velocities(np.arange(n), commands[t].T.copy())
         checked[t] = np.asarray(r.velocities).T
-        r._validate(errors)
+        before = rejecting()
+        r._validate(errors)  # only ever adds to the counts, so an unchanged pair is a clean iteration
+        clean += rejecting() == before
     sim = {k: int(errors.get(k, 0)) for k, _ in KEYS}
-    return {"robotarium": sim, "magic_mj": magic_mj_counts(poses, checked)}
-
-
-def clean_iterations(poses: np.ndarray, commands: np.ndarray) -> int:
-    """Iterations of a trajectory (poses [T, n, 3], commands [T, n, 2]) in which the simulator's own
-    `_validate` finds neither a boundary nor a collision error (the errors that reject an
-    experiment; the actuator one only reports a threshold)."""
-    import rps.robotarium as robotarium
-
-    t_len, n = np.shape(poses)[:2]
-    with _headless():
-        r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=np.asarray(poses[0]).T.copy())
-    clean = 0
-    for t in range(t_len):
-        r.poses = np.asarray(poses[t]).T.copy()
-        r.set_velocities(np.arange(n), np.asarray(commands[t]).T.copy())
-        errors = r._validate({})
-        clean += not (errors.get("boundary", 0) or errors.get("collision", 0))
-    return clean
+    return {"robotarium": sim, "magic_mj": magic_mj_counts(poses, checked), "clean_iterations": clean}
 
 
 def magic_mj_counts(poses: np.ndarray, commands: np.ndarray, profile: str = SIMULATOR_PROFILE) -> dict[str, int]:
