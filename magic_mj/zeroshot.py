@@ -25,12 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from magic_mj import fileio
+from magic_mj import acting, fileio
 from magic_mj.acting import initial_carry as batched_initial_carry
-from magic_mj.acting import policy_step, tree_where
+from magic_mj.acting import tree_where
 from magic_mj.learn import checkpoint as ckpt_lib
 from magic_mj.learn import multitask
-from magic_mj.policies import heads
 from magic_mj.policies.base import Policy
 from magic_mj.tasks.meta import MetaConfig, MetaEnv
 
@@ -45,20 +44,17 @@ def sequential_episodes(
     inner episode's start (MT policies), True keeps it across the batch (Meta-MAGIC). An inner
     episode's metric is read as the step's increase of the meta-episode's metric sums.
     """
-    k_eps, spec = env.config.episodes, env.action_spec
+    k_eps = env.config.episodes
     init_carry = batched_initial_carry(policy, env.n_agents, batches)
+    # The acting layer's policy actor resets the carry where the meta-episode starts (t == 0);
+    # MT policies also start every inner episode afresh.
+    actor = acting.policy_actor(policy, params, env, deterministic=deterministic)
 
     def step(c, k):
         es, carry, acc, finished = c
         if not keep_carry:
             carry = tree_where(es.task.inner.t == 0, init_carry, carry)
-        k_pol, k_act = jax.random.split(k)
-        out, carry = policy_step(policy, params, es.obs, es.alive, carry, jax.random.split(k_pol, batches),
-                                 deterministic=deterministic)  # fmt: skip
-        if deterministic:
-            action = jax.vmap(lambda d: heads.mode(spec, d))(out.dist)
-        else:
-            action = jax.vmap(lambda d, kk: heads.sample(spec, d, kk))(out.dist, jax.random.split(k_act, batches))
+        action, carry, _ = actor.act(carry, es, k)
         nxt = jax.vmap(env.step)(es, action)
         ended = (nxt.task.episodes > es.task.episodes) & ~finished
         slot = jax.nn.one_hot(es.task.episodes, k_eps) * ended[:, None]
