@@ -94,3 +94,37 @@ def test_device_kit_lists_what_the_device_lacks_and_checks_the_carried_size():
     assert p.returncode == 0 and "of the 64 MiB limit" in p.stdout, p.stderr
     p = kit(SIZE_ONLY="1", LIMIT_MIB="1", PY=sys.executable)
     assert p.returncode == 1 and "FAILED" in p.stderr and "over the 1 MiB limit" in p.stderr
+
+
+def long_call(tmp_path, **env):
+    full = {**os.environ, "DRY_RUN": "1", "PY": sys.executable, "OUT": str(tmp_path / "out"),
+            "RUNS_DIR": str(tmp_path / "runs"), **env}  # fmt: skip
+    p = subprocess.run(["bash", "eval/gpu_call_long.sh"], cwd=ROOT, env=full, capture_output=True, text=True,
+                       timeout=600, start_new_session=True)  # fmt: skip
+    return p.returncode, p.stdout + p.stderr
+
+
+def test_long_call_trains_resumes_on_the_next_call_and_packs_each_run(tmp_path):
+    """eval/gpu_call_long.sh: a second call resumes the first's run (on a fresh machine, from the
+    packed run of the first call) and every run comes back with its newest checkpoint only."""
+    rc, text = long_call(tmp_path, RUNS="t31-s0", TB="600")
+    assert rc == 0 and "FAILED" not in text, text[-3000:]
+    first = tmp_path / "out" / "run-t31-s0.tgz"
+    with tarfile.open(first) as t:
+        names = t.getnames()
+    assert "t31-s0/metrics.csv" in names and "t31-s0.log" in names
+    assert len({n.split("/")[2] for n in names if n.startswith("t31-s0/checkpoints/") and n.count("/") > 2}) == 1
+    # A fresh machine: no runs dir, the first call's packed run carried in .device/resume/.
+    resume = tmp_path / "repo-resume"
+    resume.mkdir()
+    (resume / first.name).write_bytes(first.read_bytes())
+    out2 = tmp_path / "out2"
+    rc, text = long_call(tmp_path, RUNS="t31-s0", TB="600", RUNS_DIR=str(tmp_path / "runs2"), OUT=str(out2),
+                         RESUME_DIR=str(resume))  # fmt: skip
+    assert rc == 0 and "FAILED" not in text, text[-3000:]
+    assert "unpacked: t31-s0" in text
+    with tarfile.open(out2 / "run-t31-s0.tgz") as t:
+        rows = t.extractfile("t31-s0/metrics.csv").read().decode().splitlines()
+        log = t.extractfile("t31-s0.log").read().decode()
+    assert float(rows[-1].split(",")[1]) >= 128  # resumed to the higher step target (64 -> 128 env steps)
+    assert log.count("exit 0 (t31-s0)") == 2

@@ -155,6 +155,9 @@ class MultiTaskRecipe:
             raise ValueError(f"{self.method} cannot train across team sizes: {FIXED_TEAM_METHODS[self.method]}")
         if self.rounds_per_epoch < 1 or self.pad_agents < 0:
             raise ValueError("rounds_per_epoch must be >= 1 and pad_agents >= 0")
+        if self.meta is not None and self.meta.returns == "episode" and self.train.mean_ratio != 0:
+            raise ValueError("meta returns = 'episode' cuts only the individual return chain: it needs "
+                             f"train.mean_ratio = 0, got {self.train.mean_ratio}")
 
     @property
     def labels(self) -> tuple[str, ...]:

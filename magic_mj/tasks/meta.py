@@ -4,7 +4,8 @@ MetaEnv (thesis section 4.3.2, eq. 4.7-4.8; RL^2-style black-box adaptation): on
 wrapper is a *meta-episode* of consecutive episodes of the wrapped task. Inner episodes reset
 inside the wrapper, which reports an end (`terminated`) only when the meta-episode ends, so a
 rollout keeps the policy's recurrent carry across inner-episode boundaries and resets it only
-between meta-episodes, and the learners' returns run over the whole meta-episode (eq. 4.4).
+between meta-episodes, and the learners' returns run over the whole meta-episode (eq. 4.4), or,
+with returns="episode", stop at each inner episode's end as in the reference code.
 
     meta-state of agent i at step t = Concat(o_i^t, a_i^{t-1}, r_i^{t-1}, d^{t-1})      (eq. 4.8)
 
@@ -26,8 +27,12 @@ where an inner episode ends; a grid reset costs a fraction of a step, an MJX res
 
 Differences from the reference (`chrisyrniu/Meta-MAGIC`, `trainer.py`): it zeroes the previous
 action and reward at every inner episode start and has no done flag (the thesis's eq. 4.8 has it),
-and its returns stop at each inner episode's end (`episode_mask`) while eq. 4.4 and this wrapper
-sum over the meta-episode.
+and its returns stop at each inner episode's end (`episode_mask`) while eq. 4.4 sums over the
+meta-episode; `returns` chooses ("meta_episode", eq. 4.4, or "episode", the code). Measured on
+10x10 predator-prey with 4/5/6 agents (train/meta-magic-pp10-456.toml, seed 0, this CPU): with
+meta-episode returns (gamma 1 over ~25 inner episodes, returns ~25 times an episode's) the policy
+collapsed in its first update (entropy 1.59 -> 0.002 nats, every episode a time-out through round
+11); the recipe uses "episode".
 
 PaddedEnv: the wrapped task's agent rows padded to `n_agents` rows (obs zeros, alive False, reward
 0; the padding rows' actions are dropped), so tasks of different team sizes share array shapes
@@ -47,6 +52,9 @@ from magic_mj.spaces import ActionSpec
 from magic_mj.tasks.base import Env, EnvState
 
 
+META_RETURNS = ("meta_episode", "episode")
+
+
 @dataclasses.dataclass(frozen=True)
 class MetaConfig:
     """How long a meta-episode is: `episodes` inner episodes, or the first inner-episode end at or
@@ -56,8 +64,16 @@ class MetaConfig:
     steps: int = 0
     meta_state: bool = True
     """Append the previous action, reward and done flag to the observation (eq. 4.8)."""
+    returns: str = "meta_episode"
+    """"meta_episode": the learners' returns run over the whole meta-episode (the thesis's eq. 4.4);
+    "episode": they stop at each inner episode's end, as the reference code's `episode_mask` does
+    (`agent_end` is True for every agent at an inner episode's end; the hidden state still runs
+    on). Only the individual return chain is cut, so "episode" needs mean_ratio 0 (checked by the
+    multi-task recipe)."""
 
     def __post_init__(self):
+        if self.returns not in META_RETURNS:
+            raise ValueError(f"MetaConfig: returns must be one of {META_RETURNS}, got {self.returns!r}")
         if self.episodes < 0 or self.steps < 0 or (self.episodes > 0) == (self.steps > 0):
             raise ValueError(
                 f"MetaConfig: give exactly one of episodes > 0 or steps > 0, got episodes={self.episodes} "
@@ -86,6 +102,8 @@ class MetaTask:
     """[] int32 inner episodes finished in this meta-episode."""
     sums: dict[str, jax.Array]
     """Inner metrics summed over the finished inner episodes."""
+    inner_end: jax.Array
+    """[] bool, the last step ended an inner episode (the meta-state's d)."""
 
 
 def _select(pred: jax.Array, a: Any, b: Any) -> Any:
@@ -121,7 +139,10 @@ class MetaEnv(Env):
         return self.env.randomization
 
     def agent_end(self, state: EnvState) -> jax.Array:
-        return self.env.agent_end(self.inner_state(state))
+        own = self.env.agent_end(self.inner_state(state))
+        if self.config.returns == "episode":
+            return jnp.logical_or(own, state.task.inner_end)
+        return own
 
     def _meta_obs(self, inner: EnvState, action=None, reward=None, done=None) -> jax.Array:
         """inner.obs with [a^{t-1}, r^{t-1}, d^{t-1}] appended (zeros when action is None)."""
@@ -134,11 +155,11 @@ class MetaEnv(Env):
             extra = jnp.concatenate([action_features(self.action_spec, action), reward[:, None], flags[:, None]], -1)
         return jnp.concatenate([inner.obs, extra * inner.alive.astype(jnp.float32)[:, None]], -1)
 
-    def _wrap(self, inner: EnvState, obs, reward, terminated, t, key, episodes, sums) -> EnvState:
+    def _wrap(self, inner: EnvState, obs, reward, terminated, t, key, episodes, sums, inner_end) -> EnvState:
         metrics = {m: s / jnp.maximum(episodes, 1).astype(jnp.float32) for m, s in sums.items()}
         return EnvState(
             physics=inner.physics,
-            task=MetaTask(inner=inner.replace(physics=()), episodes=episodes, sums=sums),
+            task=MetaTask(inner=inner.replace(physics=()), episodes=episodes, sums=sums, inner_end=inner_end),
             obs=obs,
             alive=inner.alive,
             reward=reward,
@@ -155,7 +176,7 @@ class MetaEnv(Env):
         obs = self._meta_obs(inner)
         sums = {m: jnp.zeros((), jnp.float32) for m in self.env.metric_names}
         return self._wrap(inner, obs, jnp.zeros(self.n_agents), jnp.array(False), jnp.array(0, jnp.int32), key,
-                          jnp.array(0, jnp.int32), sums)  # fmt: skip
+                          jnp.array(0, jnp.int32), sums, jnp.array(False))  # fmt: skip
 
     def _step(self, state: EnvState, action: jax.Array) -> EnvState:
         cfg = self.config
@@ -170,7 +191,7 @@ class MetaEnv(Env):
         # The final inner state is kept at the meta-episode's end: the rollout resets the wrapper.
         inner = _select(jnp.logical_and(ended, ~meta_end), self.env.reset(k_reset), nxt)
         obs = self._meta_obs(inner, action, nxt.reward, ended)
-        return self._wrap(inner, obs, nxt.reward, meta_end, t, key, episodes, sums)
+        return self._wrap(inner, obs, nxt.reward, meta_end, t, key, episodes, sums, ended)
 
 
 class PaddedEnv(Env):

@@ -95,6 +95,46 @@ def test_meta_magic_hidden_state_survives_inner_episodes_and_resets_between_meta
     assert inner_ends > 0 and meta_ends > 0
 
 
+def test_meta_returns_stop_at_inner_episode_ends_only_when_asked():
+    """returns="episode" (the reference code): the Monte-Carlo return of an inner episode's last
+    step is that step's reward alone; with the thesis's meta-episode returns it also holds every
+    later inner episode's rewards. The hidden state runs on in both (agent_end cuts returns only)."""
+    from magic_mj.learn.returns import mc_returns
+
+    inner = make_env("toy-comm", n_agents=2, max_steps=2)
+    rets = {}
+    for mode in ("meta_episode", "episode"):
+        env = MetaEnv(inner, MetaConfig(episodes=3, returns=mode))
+        s, rewards, ends, agent_end = env.reset(KEY), [], [], []
+        for _ in range(6):  # always wrong: 3 inner episodes of 2 steps, reward -0.5 a step
+            s = env.step(s, 1 - _majority(s, inner))
+            rewards.append(np.asarray(s.reward)), ends.append(bool(s.terminated)), agent_end.append(np.asarray(env.agent_end(s)))
+        assert ends == [False] * 5 + [True]
+        if mode == "episode":
+            np.testing.assert_array_equal(np.stack(agent_end)[:, 0], [False, True, False, True, False, True])
+        else:
+            assert not np.stack(agent_end).any()
+        r = jnp.asarray(np.stack(rewards))
+        term = jnp.asarray(ends)
+        ret, _ = mc_returns(r, term, jnp.zeros_like(term), jnp.ones(r.shape, bool), agent_end=jnp.asarray(np.stack(agent_end)),
+                            cut="episodes")  # fmt: skip
+        rets[mode] = np.asarray(ret)[:, 0]
+    np.testing.assert_allclose(rets["episode"], [-1.0, -0.5] * 3)
+    np.testing.assert_allclose(rets["meta_episode"], [-3.0, -2.5, -2.0, -1.5, -1.0, -0.5])
+    with pytest.raises(ValueError, match="returns must be one of"):
+        MetaConfig(episodes=2, returns="inner")
+
+
+def test_meta_episode_returns_need_individual_returns():
+    from magic_mj.learn import multitask
+
+    d = multitask.load_multitask_recipe("train/meta-magic-pp10-456.toml").to_dict()
+    assert d["meta"]["returns"] == "episode"
+    d["train"]["mean_ratio"] = 0.5
+    with pytest.raises(ValueError, match="needs train.mean_ratio = 0"):
+        multitask.MultiTaskRecipe.from_dict(d)
+
+
 def test_padded_env_rows_are_absent():
     inner = make_env("toy-comm", n_agents=3, max_steps=3)
     env = PaddedEnv(inner, 5)
