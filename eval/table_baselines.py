@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import pathlib
+
+from magic_mj import fileio
 
 EXTRA = {"soccer": ("possession_lost", "stuck", "timeout"), "pursuit": ("n_arrived",)}
 
@@ -60,11 +63,13 @@ def main() -> None:
     print(text, end="")
     if args.out:
         out = pathlib.Path(args.out)
-        out.with_suffix(".md").write_text(text)
-        with open(out.with_suffix(".csv"), "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(table[0]))
-            w.writeheader()
-            w.writerows(table)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fileio.atomic_write_text(out.with_suffix(".md"), text)
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=list(table[0]))
+        w.writeheader()
+        w.writerows(table)
+        fileio.atomic_write_text(out.with_suffix(".csv"), buf.getvalue())
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import math
 import pathlib
 from collections import defaultdict
 
+from magic_mj import fileio, results
 from magic_mj.results import find_runs, mean_se, run_log
 
 THESIS = {  # Table 3.4: density, avg steps w/ comms, improvement, improvement / density
@@ -111,7 +112,7 @@ def plot(summary: dict[str, dict], path: pathlib.Path) -> None:
     axes[0].legend()
     fig.suptitle("Predator-prey 5x5, 3 predators (thesis Table 3.4)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fileio.save_figure(fig, path, dpi=110)
 
 
 def main() -> None:
@@ -132,10 +133,7 @@ def main() -> None:
     text = markdown(summary)
     print(text, end="")
     if args.out:
-        out = pathlib.Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".md").write_text(text)
-        out.with_suffix(".json").write_text(json.dumps({"runs": rows, "summary": summary, "thesis": THESIS}, indent=1))
+        out = results.write_table(args.out, text.splitlines(), {"runs": rows, "summary": summary, "thesis": THESIS})
         plot(summary, out.with_suffix(".png"))
 
 

@@ -61,3 +61,44 @@ def test_robotarium_table_from_the_committed_checks(tmp_path):
     p = subprocess.run([sys.executable, "-m", "eval.robotarium_table", "--results", str(tmp_path), "--out", str(tmp_path / "u")],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
     assert p.returncode != 0 and "no robotarium-check results" in p.stderr
+
+
+def test_baselines_table_from_the_committed_evaluations(tmp_path):
+    """eval/table_baselines.py over the committed random/scripted evaluations: one row per file,
+    success and steps as the files say, written atomically as .md and .csv."""
+    import csv
+
+    src = ROOT / "docs/results/baselines"
+    p = subprocess.run([sys.executable, "-m", "eval.table_baselines", "--dir", str(src), "--out", str(tmp_path / "b")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    files = sorted(f for f in src.glob("*.json") if not f.name.endswith("_marl_eval.json"))
+    rows = list(csv.DictReader((tmp_path / "b.csv").open()))
+    assert len(rows) == len(files) >= 6
+    soccer = next(r for r in rows if r["task"] == "soccer-3v2" and r["policy"] == "scripted")
+    want = json.loads((src / "soccer-3v2-scripted.json").read_text())
+    got = float(soccer["success"])
+    assert any(math.isclose(got, v["success"]["mean"]) for v in want["results"].values())
+    assert "| soccer-3v2 | scripted |" in (tmp_path / "b.md").read_text()
+
+
+def test_comm_efficiency_table_evaluates_runs_with_and_without_links(tmp_path):
+    """eval/table_comm_efficiency.py on a tiny trained toy-comm run: both evaluations run, the
+    blocked one with no links, and the table's improvement is their difference."""
+    run = tmp_path / "runs/magic-s0"
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('task = "toy-comm"\nmethod = "magic"\n[task_overrides]\nmax_steps = 4\n[policy_overrides]\n'
+                      'hid_size = 8\n[train]\nlearner = "ppo"\nnum_envs = 4\nrollout_len = 4\ntotal_steps = 32\n')  # fmt: skip
+    p = subprocess.run([sys.executable, "-m", "magic_mj.cli", "train", "--config", str(recipe), "--out", str(run), "--no-progress"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = tmp_path / "out/t34"
+    p = subprocess.run([sys.executable, "-m", "eval.table_comm_efficiency", "--runs", str(tmp_path / "runs"),
+                        "--episodes", "8", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    data = json.loads(out.with_suffix(".json").read_text())
+    (row,) = data["runs"]
+    assert row["method"] == "magic" and row["env_steps"] == 32
+    assert 0 < row["density"] <= 1 and 1 <= row["steps"] <= 4 and 1 <= row["steps_blocked"] <= 4
+    assert math.isclose(row["improvement"], row["steps_blocked"] - row["steps"])
+    assert out.with_suffix(".png").stat().st_size > 1000 and "| magic | 1 |" in out.with_suffix(".md").read_text()
