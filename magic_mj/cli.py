@@ -118,7 +118,8 @@ def cmd_train(a: Train) -> int:
     final = summary.get("final", {})
     print(json.dumps({"out": str(plan.out), "updates": summary["updates"], "env_steps": summary["env_steps"],
                       "env_sps": summary["env_sps"], "success": final.get("success"),
-                      "steps_taken": final.get("steps_taken"), "return": final.get("return")}))  # fmt: skip
+                      "steps_taken": final.get("steps_taken"), "return": final.get("return"),
+                      "stopped_by": summary.get("stopped_by")}))  # fmt: skip
     return 0
 
 

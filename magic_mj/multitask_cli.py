@@ -49,7 +49,8 @@ def cmd_train_multitask(a: TrainMultitask) -> int:
     callbacks = [] if a.time_budget is None else [lambda r, row, b=a.time_budget: row["time_s"] >= b]
     summary = multitask.run_multitask(recipe, a.out, resume=a.resume, progress=a.progress, callbacks=callbacks)
     final = summary["final"]
-    report = {"out": a.out, "rounds": summary["rounds"], "env_steps": summary["env_steps"], "env_sps": summary["env_sps"]}
+    report = {"out": a.out, "rounds": summary["rounds"], "env_steps": summary["env_steps"], "env_sps": summary["env_sps"],
+              "stopped_by": summary.get("stopped_by")}  # fmt: skip
     for lb in recipe.labels:
         report.update({f"{lb}/{m}": final.get(f"{lb}/{m}") for m in ("steps_taken", "success")})
     print(json.dumps(report))

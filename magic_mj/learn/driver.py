@@ -20,6 +20,7 @@ from magic_mj.learn import checkpoint as ckpt_lib
 from magic_mj.learn import distributed
 from magic_mj.learn.logger import RunLogger
 from magic_mj.learn.rollout import LinkMaskFn
+from magic_mj.learn.stopping import GracefulStop
 from magic_mj.learn.train import RESUMABLE_FIELDS, TrainConfig, TrainState, config_to_dict, make_train
 from magic_mj.policies.base import Policy
 from magic_mj.tasks.base import Env
@@ -169,6 +170,7 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
     u, steps, train_s, stop = start, start_steps, 0.0, False
     # Wall time continues from the run we resume.
     t_start = time.perf_counter() - (logger.rows[-1]["time_s"] if logger.rows else 0.0)
+    graceful = GracefulStop().__enter__()  # SIGTERM / Ctrl-C: finish the chunk, checkpoint, stop
     try:
         while u < total and not stop:
             next_ckpt = (u // config.checkpoint_every + 1) * config.checkpoint_every
@@ -186,6 +188,7 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
                     logger.log(row)
                 for cb in callbacks:
                     stop = (cb(u + i + 1, row) is True) or stop
+            stop = stop or graceful.requested is not None
             u += n
             bar.update(n)
             bar.set_postfix_str(
@@ -198,10 +201,12 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
                 logger.flush()
                 logger.plot()
     finally:
+        graceful.__exit__()
         bar.close()
         logger.close()
 
     summary = _summary(meta, logger, u, steps, start, start_steps, stop, compile_s, train_s)
+    summary["stopped_by"] = graceful.requested
     if writer:
         ckpt_lib.atomic_write_text(out / "summary.json", ckpt_lib.dumps(summary))
     return summary

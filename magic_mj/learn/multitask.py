@@ -56,6 +56,7 @@ from magic_mj import fileio
 from magic_mj.learn import checkpoint as ckpt_lib
 from magic_mj.learn import train as train_lib
 from magic_mj.learn.rollout import RolloutState, Trajectory, refresh_reset_pool, rollout
+from magic_mj.learn.stopping import GracefulStop
 from magic_mj.policies.base import Policy
 from magic_mj.tasks.base import Env
 from magic_mj.tasks.meta import MetaConfig, MetaEnv, PaddedEnv
@@ -597,6 +598,7 @@ def _loop(recipe, fns, state, start_at, out, ckpt, meta, progress, callbacks):
     bar = tqdm(total=cfg.total_steps, initial=steps, unit="step", disable=not progress, dynamic_ncols=True)
     r, train_s, stop = start, 0.0, False
     t_start = time.perf_counter() - (logger.rows[-1]["time_s"] if logger.rows else 0.0)
+    graceful = GracefulStop().__enter__()  # SIGTERM / Ctrl-C: finish the chunk, checkpoint, stop
     try:
         while steps < cfg.total_steps and not stop:
             left = math.ceil((cfg.total_steps - steps) / fns.steps_per_round)
@@ -613,6 +615,7 @@ def _loop(recipe, fns, state, start_at, out, ckpt, meta, progress, callbacks):
                 row = {**_row(recipe, r + i + 1, steps, metrics, i, time.perf_counter() - t_start),
                        "env_sps": done / (dt / n)}  # fmt: skip
                 stop = any([cb(r + i + 1, row) is True for cb in callbacks]) or stop
+                stop = stop or (i == n - 1 and graceful.requested is not None)
                 last = i == n - 1 and (stop or steps >= cfg.total_steps)
                 if (r + i + 1) % cfg.log_every == 0 or last:
                     logger.log(row)
@@ -625,8 +628,10 @@ def _loop(recipe, fns, state, start_at, out, ckpt, meta, progress, callbacks):
                 logger.flush()
                 plot_curves(logger.rows, recipe.labels, out / "learning_curves.png")
     finally:
+        graceful.__exit__()
         bar.close()
         logger.close()
+    meta = {**meta, "stopped_by": graceful.requested}
     return _summary(recipe, logger, meta, r, (start_at[1], steps), start, stop, (chunks.compile_s, train_s), out)
 
 
