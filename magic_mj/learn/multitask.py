@@ -156,9 +156,13 @@ class MultiTaskRecipe:
             raise ValueError(f"{self.method} cannot train across team sizes: {FIXED_TEAM_METHODS[self.method]}")
         if self.rounds_per_epoch < 1 or self.pad_agents < 0:
             raise ValueError("rounds_per_epoch must be >= 1 and pad_agents >= 0")
-        if self.meta is not None and self.meta.returns == "episode" and self.train.mean_ratio != 0:
-            raise ValueError("meta returns = 'episode' cuts only the individual return chain: it needs "
-                             f"train.mean_ratio = 0, got {self.train.mean_ratio}")
+        if self.meta is not None and self.meta.returns == "episode":
+            if self.train.learner != "reinforce":
+                raise ValueError("meta returns = 'episode' (returns cut at inner episode ends) is a REINFORCE "
+                                 f"setting; PPO's GAE runs over the meta-episode, got learner {self.train.learner!r}")
+            if self.train.mean_ratio != 0:
+                raise ValueError("meta returns = 'episode' cuts only the individual return chain: it needs "
+                                 f"train.mean_ratio = 0, got {self.train.mean_ratio}")
 
     @property
     def labels(self) -> tuple[str, ...]:

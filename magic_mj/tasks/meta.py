@@ -68,8 +68,8 @@ class MetaConfig:
     """"meta_episode": the learners' returns run over the whole meta-episode (the thesis's eq. 4.4);
     "episode": they stop at each inner episode's end, as the reference code's `episode_mask` does
     (`agent_end` is True for every agent at an inner episode's end; the hidden state still runs
-    on). Only the individual return chain is cut, so "episode" needs mean_ratio 0 (checked by the
-    multi-task recipe)."""
+    on). Only REINFORCE's individual return chain is cut, so "episode" needs the REINFORCE learner
+    with mean_ratio 0 (the multi-task recipe checks both)."""
 
     def __post_init__(self):
         if self.returns not in META_RETURNS:

@@ -133,6 +133,9 @@ def test_meta_episode_returns_need_individual_returns():
     d["train"]["mean_ratio"] = 0.5
     with pytest.raises(ValueError, match="needs train.mean_ratio = 0"):
         multitask.MultiTaskRecipe.from_dict(d)
+    d["train"].update(mean_ratio=0.0, learner="ppo")
+    with pytest.raises(ValueError, match="is a REINFORCE setting"):
+        multitask.MultiTaskRecipe.from_dict(d)
 
 
 def test_padded_env_rows_are_absent():
