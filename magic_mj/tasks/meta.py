@@ -51,7 +51,6 @@ from flax import struct
 from magic_mj.spaces import ActionSpec
 from magic_mj.tasks.base import Env, EnvState
 
-
 META_RETURNS = ("meta_episode", "episode")
 
 
