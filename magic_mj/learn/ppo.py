@@ -8,7 +8,11 @@ value of the final state (`truncation="bootstrap"`, needs the rollout's `trunc_v
 
 Loss (means over valid alive agent-steps of the minibatch):
     -min(rho * A, clip(rho, 1 - eps, 1 + eps) * A) + value_coeff * 0.5 * (V - target)^2 - entropy_coef * H
-with optional value clipping around the rollout's values and advantage normalisation.
+with optional value clipping around the rollout's values and advantage normalisation. With a
+teacher (`Trajectory.teacher_action`, kickstarting: Schmitt et al. 2018, "Kickstarting deep
+reinforcement learning") the loss adds `teacher_coef * -log pi(teacher action)` over the same
+agent-steps: the policy imitates the task's scripted heuristic at the states it visits itself,
+while the PPO term improves on it.
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ def ppo_loss(
     detach_gap: int,
     message_noise: float | jax.Array = 0.0,
     bound: heads.Bound = "tanh",
+    teacher_coef: float | jax.Array = 0.0,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Clipped PPO loss on a minibatch trajectory [T, b]; advantages, targets [T, b, A]; valid [T, b]."""
     out = replay(policy, spec, params, traj, detach_gap=detach_gap, message_noise=message_noise, bound=bound)
@@ -90,6 +95,11 @@ def ppo_loss(
     value_loss = 0.5 * mean(v_err)
     entropy = mean(out.entropy)
     loss = policy_loss + value_coeff * value_loss - entropy_coef * entropy
+    extra = {}
+    if out.teacher_log_prob is not None:
+        teacher_loss = mean(-out.teacher_log_prob)
+        loss = loss + teacher_coef * teacher_loss
+        extra = {"teacher_loss": teacher_loss, "teacher_coef": jnp.asarray(teacher_coef, jnp.float32)}
     metrics = {
         "loss": loss,
         "action_loss": policy_loss,
@@ -97,6 +107,7 @@ def ppo_loss(
         "entropy": entropy,
         "approx_kl": mean((ratio - 1.0) - log_ratio),
         "clip_frac": mean((jnp.abs(ratio - 1.0) > config.clip_eps).astype(jnp.float32)),
+        **extra,
     }
     return loss, metrics
 
@@ -119,6 +130,7 @@ def ppo_update(
     cut: str = "bootstrap",
     message_noise: float | jax.Array = 0.0,
     bound: heads.Bound = "tanh",
+    teacher_coef: float | jax.Array = 0.0,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
     """`config.epochs` passes of `config.num_minibatches` gradient steps; metrics are means over them."""
     num_envs = traj.ep_step.shape[1]
@@ -132,7 +144,7 @@ def ppo_update(
     grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
     loss_kwargs = dict(
         config=config, value_coeff=value_coeff, entropy_coef=entropy_coef, detach_gap=detach_gap,
-        message_noise=message_noise, bound=bound,
+        message_noise=message_noise, bound=bound, teacher_coef=teacher_coef,
     )  # fmt: skip
 
     def minibatch(carry, idx):

@@ -21,6 +21,7 @@ Shapes: B = num_envs, A = n_agents, T = steps, R = policy.n_rounds.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -83,6 +84,8 @@ class Trajectory:
     agent_end: jax.Array | None = None  # [T, B, A] the agent's own episode ended at t (`env.agent_end`)
     step_valid: jax.Array | None = None  # [T, B] the step is part of the batch (None: all are);
     #   False on the idle steps after an env's last whole episode (`rollout(min_steps=...)`)
+    teacher_action: jax.Array | None = None  # [T, B, A, *action_shape] what the teacher (the task's
+    #   scripted heuristic, `rollout(teacher=...)`) would have done at the states the policy visited
 
     @property
     def done(self) -> jax.Array:
@@ -171,7 +174,7 @@ def _advance(rs: RolloutState, nxt: EnvState, carry, comm_action, init_carry, ac
 
 
 def _record(env: Env, es: EnvState, nxt: EnvState, rs: RolloutState, out, action, log_prob, pol_keys, link,
-            trunc_value, active) -> dict[str, Any]:  # fmt: skip
+            trunc_value, active, teacher=None) -> dict[str, Any]:  # fmt: skip
     """One step's Trajectory fields; with `active` [B], idle envs' steps are blanked (no reward,
     no agent alive, no episode end) and `step_valid` says which steps are real."""
     done = nxt.done
@@ -195,6 +198,7 @@ def _record(env: Env, es: EnvState, nxt: EnvState, rs: RolloutState, out, action
         next_alive=nxt.alive & on[:, None],
         agent_end=jax.vmap(env.agent_end)(nxt) & on[:, None],
         step_valid=None if active is None else active,
+        teacher_action=None if teacher is None else teacher(es),
     )
 
 
@@ -242,6 +246,7 @@ def rollout(
     bootstrap_truncation: bool = False,
     bound: heads.Bound = "tanh",
     min_steps: int | None = None,
+    teacher: Callable[[EnvState], jax.Array] | None = None,
 ) -> tuple[RolloutState, Trajectory]:
     """Run `num_steps` steps of every env with the policy; auto-reset finished envs from the pool.
 
@@ -252,6 +257,8 @@ def rollout(
     min_steps: whole episodes, the reference's batching (`trainer.run_batch`): each env runs
       episodes until it has >= min_steps steps, then idles (`Trajectory.step_valid` False). Start
       from `start_episodes`; num_steps must be >= `episodes_scan_len(min_steps, env.max_steps)`.
+    teacher: batched env states [B] -> actions [B, A, ...], recorded as `Trajectory.teacher_action`
+      at every state the policy acted in (kickstarting; the policy's own actions drive the envs).
 
     The action log-prob is `heads.log_prob` of the sampled action, the same function `replay` uses,
     so a replay with unchanged params reproduces it exactly (ratio 1).
@@ -281,7 +288,7 @@ def rollout(
         out, carry, action, log_prob, pol_keys, link = act(es, rs.carry, ks)
         nxt = jax.vmap(env.step)(es, action)
         trunc_value = trunc_values(nxt, carry, ks[3], out)
-        record = _record(env, es, nxt, rs, out, action, log_prob, pol_keys, link, trunc_value, active)
+        record = _record(env, es, nxt, rs, out, action, log_prob, pol_keys, link, trunc_value, active, teacher)
         if active is None:
             return (_advance(rs, nxt, carry, out.comm_action, init_carry, None, nxt.done), None, None), record
         taken = taken + active
@@ -307,6 +314,8 @@ class Replay:
     entropy: jax.Array
     """action + gate entropy."""
     value: jax.Array
+    teacher_log_prob: jax.Array | None = None
+    """log-probability of the trajectory's `teacher_action` under the policy (None without one)."""
 
 
 def replay(
@@ -331,7 +340,7 @@ def replay(
     init_carry = batched_initial_carry(policy, n_agents, num_envs)
 
     def step(carry, xs):
-        obs, alive, action, comm_action, keys, ep_step, link = xs
+        obs, alive, action, comm_action, keys, ep_step, link, teacher_action = xs
         carry = tree_where(ep_step == 0, init_carry, carry)
         cut = ep_step % detach_gap == 0
         carry = tree_where(cut, jax.tree.map(jax.lax.stop_gradient, carry), carry)
@@ -342,8 +351,12 @@ def replay(
         log_prob = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, action)
         entropy = jax.vmap(lambda d: heads.entropy(spec, d, bound=bound))(out.dist)
         log_prob, entropy = log_prob + out.comm_logp, entropy + out.comm_entropy
-        return carry, Replay(log_prob=log_prob, entropy=entropy, value=out.value)
+        teacher_lp = None
+        if teacher_action is not None:
+            teacher_lp = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, teacher_action)
+        return carry, Replay(log_prob=log_prob, entropy=entropy, value=out.value, teacher_log_prob=teacher_lp)
 
-    xs = (traj.obs, traj.alive, traj.action, traj.comm_action, traj.policy_key, traj.ep_step, traj.link_mask)
+    xs = (traj.obs, traj.alive, traj.action, traj.comm_action, traj.policy_key, traj.ep_step, traj.link_mask,
+          traj.teacher_action)  # fmt: skip
     _, out = jax.lax.scan(step, jax.tree.map(jax.lax.stop_gradient, traj.init_carry), xs)
     return out

@@ -113,6 +113,11 @@ class TrainConfig:
     """Pre-computed reset states per update; 0 means num_envs (cut="episodes": num_envs *
     ceil(rollout_len / 10), enough restarts for episodes of 10 steps on average)."""
     ppo: PPOConfig = PPOConfig()
+    teacher_coef: float = 0.0
+    """PPO only: weight of the kickstarting term, the cross-entropy of the task's scripted heuristic
+    (`env.scripted_action`) at the states the policy visits (`magic_mj.learn.ppo`); 0: off."""
+    teacher_steps: int = 0
+    """Env steps over which teacher_coef decays linearly to 0 (0: it stays constant)."""
     updates_per_chunk: int = 10
     """Updates compiled into one lax.scan by `run_training`."""
     log_every: int = 1
@@ -156,6 +161,11 @@ class TrainConfig:
         need(0 < self.gamma <= 1, f"gamma must be in (0, 1], got {self.gamma}")
         need(0 <= self.mean_ratio <= 1, f"mean_ratio must be in [0, 1], got {self.mean_ratio}")
         need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or None")
+        need(self.teacher_coef >= 0 and self.teacher_steps >= 0, "teacher_coef and teacher_steps must be >= 0")
+        need(
+            self.teacher_coef == 0 or self.learner == "ppo",
+            "teacher_coef (kickstarting from the scripted heuristic) is implemented for learner='ppo' only",
+        )
         need(
             not (self.learner == "reinforce" and self.truncation == "drop"),
             "truncation='drop' is for ppo; reinforce's returns use 'terminal' or 'bootstrap'",
@@ -306,17 +316,31 @@ def make_train(
         message_noise=config.message_noise,
         bound=config.action_bound,
     )
+    teacher = None
+    if config.teacher_coef > 0:
+        if not env.has_scripted_action:
+            raise ValueError(f"teacher_coef > 0 needs a task with a scripted heuristic; {env.name} has none")
+        teacher = jax.vmap(env.scripted_action)
+
+    def teacher_coef(update_index):
+        if not config.teacher_steps:
+            return jnp.asarray(config.teacher_coef, jnp.float32)
+        done = update_index.astype(jnp.float32) * config.steps_per_update
+        return config.teacher_coef * jnp.maximum(0.0, 1.0 - done / config.teacher_steps)
+
     if config.learner == "reinforce":
 
-        def learn(params, opt_state, traj, key):
+        def learn(params, opt_state, traj, key, update_index):
             return reinforce_update(
                 params, opt_state, traj, key, mean_ratio=config.mean_ratio,
                 loss_alive=config.resolved_loss_alive, **common,
             )  # fmt: skip
     else:
 
-        def learn(params, opt_state, traj, key):
-            return ppo_update(params, opt_state, traj, key, config=config.ppo, **common)
+        def learn(params, opt_state, traj, key, update_index):
+            return ppo_update(
+                params, opt_state, traj, key, config=config.ppo, teacher_coef=teacher_coef(update_index), **common
+            )
 
     def init(key: jax.Array) -> TrainState:
         k_params, k_env, key = jax.random.split(key, 3)
@@ -341,9 +365,9 @@ def make_train(
             env, policy, state.params, rs, k_roll, scan_len,
             link_mask_fn=link_mask_fn, message_noise=config.message_noise,
             bootstrap_truncation=truncation == "bootstrap", bound=config.action_bound,
-            min_steps=config.rollout_len if episodes else None,
+            min_steps=config.rollout_len if episodes else None, teacher=teacher,
         )  # fmt: skip
-        params, opt_state, learn_metrics = learn(state.params, state.opt_state, traj, k_learn)
+        params, opt_state, learn_metrics = learn(state.params, state.opt_state, traj, k_learn, state.update)
         metrics = {**episode_stats(traj, env.metric_names), **learn_metrics}
         new = TrainState(params=params, opt_state=opt_state, rollout=rs, key=key, update=state.update + 1)
         return new, metrics

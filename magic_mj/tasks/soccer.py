@@ -42,7 +42,7 @@ from flax import struct
 
 from magic_mj import controllers, feasibility, robot
 from magic_mj import scene as scene_lib
-from magic_mj.physics import PhysicsState
+from magic_mj.physics import PhysicsState, wrap_angle
 from magic_mj.tasks import robot_task
 from magic_mj.tasks.robot_task import RobotTask, RobotTaskConfig
 
@@ -363,38 +363,60 @@ class Soccer(RobotTask):
 
     # --- a scripted attacker, the sanity baseline ----------------------------------------------
     def scripted_action(self, state) -> jax.Array:
-        """Heuristic attackers, the sanity baseline. The attacker nearest the ball dribbles it at
-        the goal centre: it goes to a staging point behind the ball on the ball-goal line (around
-        the ball if it comes from the goal side), then pushes through the ball while steering out
-        its lateral offset. The others hold support positions behind and beside the ball.
-        Returns an action of this env's kind."""
+        """Heuristic attackers, the sanity baseline (and a teacher for `TrainConfig.teacher_coef`).
+
+        The striker dribbles the ball at the goal centre: from behind the ball (within a cone
+        about the goal-ball line, widening with distance) it drives through a point `lead` ahead of
+        the ball at full speed, steering out its lateral offset; behind the ball but outside the
+        cone it goes to a staging point just behind the ball on that line; from the goal side it
+        goes round the ball on its own side. The striker is the attacker nearest the ball, those
+        behind it preferred by `strike_cost` m. The others hold support points behind and beside
+        the ball. Speeds follow a unicycle law (full speed times cos^2 of the heading error), the
+        support robots the Robotarium-style go-to-point law. Returns an action of this env's kind
+        (the nearest primitive for discrete actions).
+
+        Measured (soccer-3v2, continuous wheels, 128 episodes while it was tuned): 47.7% goals against
+        the 3.1% of the previous heuristic, which re-staged after every touch; see docs/tasks.md for
+        the 1,000-episode figures.
+        """
+        cone, lead, lat_gain, stage_gap, around_back, strike_cost = 0.6, 0.15, 1.5, 0.07, 0.04, 0.3
         poses = self.physics.robot_poses(state.physics)
         ball = self.physics.ball_position(state.physics)
-        goal = jnp.array([self._goal_x + 0.1, 0.0])
-        to_goal = goal - ball
-        d = to_goal / jnp.maximum(jnp.linalg.norm(to_goal), 1e-6)
+        goal = jnp.array([self._goal_x + 0.05, 0.0])
+        d = (goal - ball) / jnp.maximum(jnp.linalg.norm(goal - ball), 1e-6)
         n = jnp.array([-d[1], d[0]])
         att = poses[self._att]
         rel = att[:, :2] - ball
         along, lat = rel @ d, rel @ n
         contact = robot.ROBOT_DIAMETER / 2 + self.cfg.params.ball_radius
-        striker = jnp.argmin(jnp.linalg.norm(rel, axis=1))
-        aligned = (along < -contact + 0.03) & (jnp.abs(lat) < 0.03)
-        push = ball + 0.25 * d - 2.0 * lat[:, None] * n
+        behind = along < -contact + 0.01
+        in_cone = jnp.abs(lat) < 0.02 + cone * jnp.maximum(0.0, -along - contact)
+        push = ball + lead * d - lat_gain * lat[:, None] * n
+        stage = ball - (contact + stage_gap) * d
         side = jnp.where(lat >= 0, 1.0, -1.0)
-        around = ball - (contact + 0.05) * d + side[:, None] * (contact + 0.06) * n
-        stage = ball - (contact + 0.05) * d
-        striker_target = jnp.where(aligned[:, None], push, jnp.where((along > -contact)[:, None], around, stage[None]))
+        around = ball - (contact + around_back) * d + side[:, None] * (contact + 0.07) * n
+        striker_target = jnp.where((behind & in_cone)[:, None], push, jnp.where(behind[:, None], stage[None], around))
         na = self.n_attackers
-        support = jnp.stack([ball + jnp.array([-0.3, 0.4]), ball + jnp.array([-0.3, -0.4]), ball + jnp.array([-0.6, 0.0])])
+        striker = jnp.argmin(jnp.linalg.norm(rel, axis=1) + strike_cost * ~behind)
         slot = (jnp.arange(na) - (jnp.arange(na) > striker)) % 3
+        support = jnp.stack([ball + jnp.array([-0.3, 0.4]), ball + jnp.array([-0.3, -0.4]), ball + jnp.array([-0.6, 0.0])])
         x0, _, y0, y1 = robot.ARENA_BOUNDS
         support_t = jnp.clip(support[slot], jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.15, y1 - 0.1]))
-        is_striker = jnp.arange(na) == striker
-        targets = jnp.where(is_striker[:, None], striker_target, support_t)
-        wheels = controllers.goto(att, targets, 1.0)
+        is_striker = (jnp.arange(na) == striker)[:, None]
+        wheels = jnp.where(is_striker, _dribble_wheels(att, striker_target), controllers.goto(att, support_t, 1.0))
         full = jnp.zeros((self.n_agents, 2)).at[:na].set(wheels)
         return wheels_to_action(self.cfg.action, full)
+
+
+def _dribble_wheels(poses: jax.Array, targets: jax.Array, k_w: float = 4.0) -> jax.Array:
+    """Wheel speeds [n, 2] driving at `targets` [n, 2] at full speed times cos^2 of the heading
+    error, turning at k_w times the error (rad/s): a robot that pushes the ball
+    keeps its speed instead of slowing down as it nears the target point, as `controllers.goto` does."""
+    delta = targets - poses[:, :2]
+    err = wrap_angle(jnp.arctan2(delta[:, 1], delta[:, 0]) - poses[:, 2])
+    v = robot.MAX_LINEAR_SPEED * jnp.clip(jnp.cos(err), 0.0, 1.0) ** 2
+    left, right = robot.uni_to_diff(v, k_w * err)
+    return controllers.scale_to_limit(jnp.stack([left, right], -1), robot.MAX_WHEEL_SPEED)
 
 
 def wheels_to_action(action_cfg, wheels: jax.Array) -> jax.Array:

@@ -199,3 +199,25 @@ def test_advance_moves_the_start_towards_the_goal_and_zero_keeps_it():
     assert np.all(np.asarray(p1[:, 4, 0] - p1[:, :3, 0].max(axis=1)) >= 0.19)
     with pytest.raises(ValueError, match="advance"):
         soccer.SoccerConfig(advance=0.8).validate()
+
+
+def test_scripted_striker_dribbles_into_an_empty_goal_from_off_the_line():
+    """The striker drives through the ball from behind it at full speed: from 1.3 m out and 0.3 m
+    off the goal line's centre, with the ball beside it (it must go round first), it scores within
+    15 s (150 decisions; 1.3 m at the top speed of 0.2 m/s takes 6.5 s)."""
+    env = magic_mj.make("soccer-1v0")
+    poses = np.zeros((env.n_robots, 3))
+    poses[0] = [0.2, 0.3, np.pi / 2]
+    ball = (0.2 + R + 0.05, 0.3)  # to its right, not in front of it
+
+    def run(s):
+        def body(s, _):
+            nxt = env.step(s, env.scripted_action(s))
+            return jax.tree.map(lambda a, b: jnp.where(s.terminated, a, b), s, nxt), nxt.task.rule.outcome
+
+        return jax.lax.scan(body, s, None, length=150)
+
+    s, outcomes = jax.jit(run)(env.place(KEY, poses, ball=ball))
+    assert bool(s.terminated) and soccer.OUTCOMES[int(s.task.rule.outcome)] == "goal"
+    first_goal = int(np.argmax(np.asarray(outcomes) == 1))
+    assert 40 < first_goal < 150  # not faster than the robot can drive
