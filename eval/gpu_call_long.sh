@@ -9,7 +9,8 @@
 # .device/resume/run-*.tgz (the previous call's $OUT, copied there and carried). Runs (RUNS, names
 # below): Table 3.1 (issue 19: MAGIC, 5 predators 10x10, the reference's learner, 200 envs x 40
 # steps = the recipe's 8,000 env steps an update, 40M env steps) for seeds 0-2, and soccer-3v2
-# MAGIC / no-comm with the feasibility penalties (issue 20). EVAL=1: after training, evaluate the
+# MAGIC / no-comm with the feasibility penalties, and the same kickstarted from the scripted
+# attackers (issue 20). EVAL=1: after training, evaluate the
 # soccer runs on 1,000 episodes each.
 #   DRY_RUN=1 PY=.venv/bin/python OUT=/tmp/o RUNS_DIR=/tmp/r bash eval/gpu_call_long.sh   CPU dry run,
 #       tiny sizes, twice for a resume (tests/test_device_call.py)
@@ -17,7 +18,7 @@ set -u
 DRY=${DRY_RUN:-}; PY=${PY:-python3}
 if [ -z "$DRY" ]; then . eval/gpu_setup.sh || exit 1; fi
 TB=${TB:-420}
-RUNS=${RUNS:-t31-s0 t31-s1 t31-s2 soc-magic-feas-s0 soc-nocomm-feas-s0}
+RUNS=${RUNS:-t31-s0 t31-s1 t31-s2 soc-magic-feas-s0 soc-nocomm-feas-s0 soc-magic-teacher-s0 soc-nocomm-teacher-s0}
 R=${RUNS_DIR:-/tmp/runs}; mkdir -p $R $OUT
 RESUME_DIR=${RESUME_DIR:-.device/resume}
 if [ -z "$(ls $R)" ] && ls $RESUME_DIR/run-*.tgz > /dev/null 2>&1; then
