@@ -56,22 +56,25 @@ def test_rollout_records_the_teachers_action_at_each_visited_state():
     assert plain.teacher_action is None and R.replay(policy, env.action_spec, params, plain, detach_gap=10).teacher_log_prob is None
 
 
-def test_teacher_term_pulls_the_policy_to_the_teacher():
-    _, _, _, hist = _run(coef=5.0, updates=40)
+def test_teacher_term_pulls_the_policy_to_the_teacher_and_its_weight_decays_linearly():
+    steps_per_update = 8 * 6
+    _, _, _, hist = _run(coef=5.0, updates=40, teacher_steps=200 * steps_per_update)
+    assert [h["teacher_coef"] for h in hist[:3]] == pytest.approx([5.0, 4.975, 4.95])
+    assert hist[-1]["teacher_coef"] == pytest.approx(5.0 * (1 - 39 / 200))
     first, last = hist[0]["teacher_loss"], hist[-1]["teacher_loss"]
     # The first update's loss is a mean over its 16 minibatch steps, from log 2 (a fresh policy).
     assert 0.3 < first < math.log(2.0) + 0.1
     # -mean log pi(0) < 0.1: the policy answers 0 in over 90% of agent-steps, against the reward
     # (the majority bit is 0 about half the time).
     assert last < 0.1, hist[-1]
-    _, _, _, free = _run(coef=0.0, updates=2)
-    assert "teacher_loss" not in free[0]
 
 
-def test_teacher_weight_decays_linearly_over_teacher_steps():
-    steps_per_update = 8 * 6
-    _, _, _, hist = _run(coef=2.0, updates=4, teacher_steps=2 * steps_per_update)
-    assert [h["teacher_coef"] for h in hist] == pytest.approx([2.0, 1.0, 0.0, 0.0])
+def test_no_teacher_no_teacher_metrics():
+    env = ZeroTeacherToy(n_agents=3, max_steps=3)
+    policy = ToyPolicy(env.obs_size, env.action_spec, hidden=8)
+    fns = make_train(TrainConfig.for_learner("ppo", num_envs=8, rollout_len=6), env, policy)
+    _, metrics = jax.eval_shape(fns.update, jax.eval_shape(fns.init, jax.random.key(0)))
+    assert "teacher_loss" not in metrics and "action_loss" in metrics
 
 
 def test_teacher_needs_ppo_and_a_scripted_heuristic():
