@@ -30,7 +30,8 @@ T0=$(date +%s); st() { echo "[$(( $(date +%s) - T0 ))s] $*"; }
 SIZE=""; [ -n "$DRY" ] && SIZE="--num-envs 2 --rollout-len 4 --train-override updates_per_chunk=1 checkpoint_every=1 --task-override max_steps=6"
 # Kickstarting on the GPU: 2,048 envs x 32 steps an update, so the teacher decays over 30M env steps
 # (460 updates, as the CPU recipe's 1M is 490 updates of 64 envs).
-TEACH="--train-override teacher_steps=30000000"; [ -n "$DRY" ] && TEACH="--train-override updates_per_chunk=1 checkpoint_every=1 teacher_steps=64"
+# (A dry run keeps the recipe's own: a second --train-override would replace SIZE's.)
+TEACH="--train-override teacher_steps=30000000"; [ -n "$DRY" ] && TEACH=""
 recipe() {  # run name -> recipe args, total steps
   case $1 in
     t31-s*) [ -n "$DRY" ] && { echo "--config train/grid-pp-medium-magic.toml --seed ${1#t31-s} --num-envs 2 --rollout-len 4 --total-steps 64"; return; }

@@ -46,3 +46,14 @@ def goto(poses, targets, speed_fraction, k_v=1.5, k_w=4.0, allow_reverse=False, 
     left, right = robot.uni_to_diff(v, w)
     wheels = jnp.stack([left, right], axis=-1)
     return scale_to_limit(wheels, speed_fraction * robot.MAX_WHEEL_SPEED)
+
+
+def drive_through(poses, targets, k_w=4.0):
+    """Wheel speeds [n, 2] driving robots at `poses` [n, 3] at `targets` [n, 2] at full speed times
+    cos^2 of the heading error, turning at k_w times the error (rad/s). Unlike `goto` it does not
+    slow down near the target: a robot pushing a ball keeps its speed through it."""
+    delta = targets - poses[:, :2]
+    err = wrap_angle(jnp.arctan2(delta[:, 1], delta[:, 0]) - poses[:, 2])
+    v = robot.MAX_LINEAR_SPEED * jnp.clip(jnp.cos(err), 0.0, 1.0) ** 2
+    left, right = robot.uni_to_diff(v, k_w * err)
+    return scale_to_limit(jnp.stack([left, right], axis=-1), robot.MAX_WHEEL_SPEED)

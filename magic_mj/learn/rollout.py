@@ -338,6 +338,7 @@ def replay(
     n_agents = traj.obs.shape[2]
     num_envs = traj.obs.shape[1]
     init_carry = batched_initial_carry(policy, n_agents, num_envs)
+    score = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))
 
     def step(carry, xs):
         obs, alive, action, comm_action, keys, ep_step, link, teacher_action = xs
@@ -348,12 +349,10 @@ def replay(
             policy, params, obs, alive, carry, keys, comm_action=comm_action, link_mask=link,
             message_noise=message_noise,
         )  # fmt: skip
-        log_prob = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, action)
+        log_prob = score(out.dist, action)
         entropy = jax.vmap(lambda d: heads.entropy(spec, d, bound=bound))(out.dist)
         log_prob, entropy = log_prob + out.comm_logp, entropy + out.comm_entropy
-        teacher_lp = None
-        if teacher_action is not None:
-            teacher_lp = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, teacher_action)
+        teacher_lp = None if teacher_action is None else score(out.dist, teacher_action)
         return carry, Replay(log_prob=log_prob, entropy=entropy, value=out.value, teacher_log_prob=teacher_lp)
 
     xs = (traj.obs, traj.alive, traj.action, traj.comm_action, traj.policy_key, traj.ep_step, traj.link_mask,

@@ -42,7 +42,7 @@ from flax import struct
 
 from magic_mj import controllers, feasibility, robot
 from magic_mj import scene as scene_lib
-from magic_mj.physics import PhysicsState, wrap_angle
+from magic_mj.physics import PhysicsState
 from magic_mj.tasks import robot_task
 from magic_mj.tasks.robot_task import RobotTask, RobotTaskConfig
 
@@ -403,20 +403,9 @@ class Soccer(RobotTask):
         x0, _, y0, y1 = robot.ARENA_BOUNDS
         support_t = jnp.clip(support[slot], jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.15, y1 - 0.1]))
         is_striker = (jnp.arange(na) == striker)[:, None]
-        wheels = jnp.where(is_striker, _dribble_wheels(att, striker_target), controllers.goto(att, support_t, 1.0))
+        wheels = jnp.where(is_striker, controllers.drive_through(att, striker_target), controllers.goto(att, support_t, 1.0))
         full = jnp.zeros((self.n_agents, 2)).at[:na].set(wheels)
         return wheels_to_action(self.cfg.action, full)
-
-
-def _dribble_wheels(poses: jax.Array, targets: jax.Array, k_w: float = 4.0) -> jax.Array:
-    """Wheel speeds [n, 2] driving at `targets` [n, 2] at full speed times cos^2 of the heading
-    error, turning at k_w times the error (rad/s): a robot that pushes the ball
-    keeps its speed instead of slowing down as it nears the target point, as `controllers.goto` does."""
-    delta = targets - poses[:, :2]
-    err = wrap_angle(jnp.arctan2(delta[:, 1], delta[:, 0]) - poses[:, 2])
-    v = robot.MAX_LINEAR_SPEED * jnp.clip(jnp.cos(err), 0.0, 1.0) ** 2
-    left, right = robot.uni_to_diff(v, k_w * err)
-    return controllers.scale_to_limit(jnp.stack([left, right], -1), robot.MAX_WHEEL_SPEED)
 
 
 def wheels_to_action(action_cfg, wheels: jax.Array) -> jax.Array:

@@ -35,7 +35,7 @@ def _run(coef, updates, teacher_steps=0):
     for _ in range(updates):
         state, m = update(state)
         history.append({k: float(v) for k, v in m.items() if k.startswith("teacher") or k == "success"})
-    return env, policy, state, history
+    return history
 
 
 def test_rollout_records_the_teachers_action_at_each_visited_state():
@@ -58,7 +58,7 @@ def test_rollout_records_the_teachers_action_at_each_visited_state():
 
 def test_teacher_term_pulls_the_policy_to_the_teacher_and_its_weight_decays_linearly():
     steps_per_update = 8 * 6
-    _, _, _, hist = _run(coef=5.0, updates=40, teacher_steps=200 * steps_per_update)
+    hist = _run(coef=5.0, updates=40, teacher_steps=200 * steps_per_update)
     assert [h["teacher_coef"] for h in hist[:3]] == pytest.approx([5.0, 4.975, 4.95])
     assert hist[-1]["teacher_coef"] == pytest.approx(5.0 * (1 - 39 / 200))
     first, last = hist[0]["teacher_loss"], hist[-1]["teacher_loss"]
