@@ -97,8 +97,11 @@ def test_device_kit_lists_what_the_device_lacks_and_checks_the_carried_size():
 
 
 def long_call(tmp_path, **env):
+    # RESUME_DIR defaults to an empty folder: the checkout's own .device/resume/ may hold real
+    # packed runs from an earlier device call, which a first call would otherwise unpack.
+    (tmp_path / "no-resume").mkdir(exist_ok=True)
     full = {**os.environ, "DRY_RUN": "1", "PY": sys.executable, "OUT": str(tmp_path / "out"),
-            "RUNS_DIR": str(tmp_path / "runs"), **env}  # fmt: skip
+            "RUNS_DIR": str(tmp_path / "runs"), "RESUME_DIR": str(tmp_path / "no-resume"), **env}  # fmt: skip
     p = subprocess.run(["bash", "eval/gpu_call_long.sh"], cwd=ROOT, env=full, capture_output=True, text=True,
                        timeout=600, start_new_session=True)  # fmt: skip
     return p.returncode, p.stdout + p.stderr
