@@ -83,9 +83,13 @@ def numpy_loop(n, body, init):
     return carry
 
 
-def constraints(xp, cfg: BarrierConfig, points, n: int):
+def constraints(xp, cfg: BarrierConfig, points, n: int, fixed=None, u_fixed=None):
     """(A [m, 2n], b [m]) of the single-integrator certificate at the projected `points` [n, 2];
-    rows normalised to unit length (rows of coincident robots are zero, with b = 0)."""
+    rows normalised to unit length (rows of coincident robots are zero, with b = 0).
+
+    fixed: optional [n] bool (numpy, static), robots whose velocities `u_fixed` [n, 2] are given:
+    their terms move to the right-hand side and their columns are zero, so the other robots take
+    the whole of each constraint they share with one (rows among fixed robots only are dropped)."""
     big_r = cfg.safety_radius + cfg.projection_distance
     gain = cfg.barrier_gain
     rows, rhs = [], []
@@ -112,6 +116,12 @@ def constraints(xp, cfg: BarrierConfig, points, n: int):
         rhs.append(0.4 * gain * dist**3)
     a = xp.concatenate([xp.asarray(r) for r in rows], axis=0)
     b = xp.concatenate(rhs, axis=0)
+    if fixed is not None and np.any(fixed):
+        cols = np.repeat(np.asarray(fixed, bool), 2)
+        b = b - a[:, cols] @ u_fixed.reshape(-1)[cols]
+        a = a * xp.asarray((~cols).astype(float))[None, :]
+        # A row left with no free robot (a pair of fixed robots, a fixed robot's walls) is dropped.
+        b = xp.where(xp.sum(a * a, axis=1) > 1e-18, b, 0.0)
     norm = xp.sqrt(xp.sum(a * a, axis=1))
     ok = norm > 1e-9
     scale = xp.where(ok, 1.0 / xp.where(ok, norm, 1.0), 0.0)
@@ -156,9 +166,10 @@ def solve_qp(xp, fori, a, b, u_hat, iterations: int):
     return xp.where(xp.isfinite(u), u, u_hat)
 
 
-def filter_unicycle(xp, fori, cfg: BarrierConfig, poses, dxu):
+def filter_unicycle(xp, fori, cfg: BarrierConfig, poses, dxu, fixed=None):
     """The certificate on unicycle commands: poses [n, 3] (x, y, yaw), dxu [n, 2] (v [m/s],
-    w [rad/s]) -> safe dxu [n, 2]."""
+    w [rad/s]) -> safe dxu [n, 2]. fixed: optional [n] bool (numpy), robots whose commands are
+    taken as given (returned unchanged): the others yield to them alone (`constraints`)."""
     n = poses.shape[0]
     d = cfg.projection_distance
     c, s = xp.cos(poses[:, 2]), xp.sin(poses[:, 2])
@@ -166,19 +177,27 @@ def filter_unicycle(xp, fori, cfg: BarrierConfig, poses, dxu):
     v, w = dxu[:, 0], dxu[:, 1]
     dxi = xp.stack([c * v - d * s * w, s * v + d * c * w], axis=1)
     norm = xp.sqrt(xp.sum(dxi * dxi, axis=1))
+    u_given = dxi
     dxi = dxi * xp.where(norm > cfg.magnitude_limit, cfg.magnitude_limit / xp.maximum(norm, 1e-12), 1.0)[:, None]
-    a, b = constraints(xp, cfg, points, n)
+    a, b = constraints(xp, cfg, points, n, fixed, u_given)
     u = solve_qp(xp, fori, a, b, dxi.reshape(-1), cfg.iterations).reshape(n, 2)
     v_new = c * u[:, 0] + s * u[:, 1]
     w_new = xp.clip((-s * u[:, 0] + c * u[:, 1]) / d, -cfg.angular_limit, cfg.angular_limit)
-    return xp.stack([v_new, w_new], axis=1)
+    out = xp.stack([v_new, w_new], axis=1)
+    if fixed is not None:
+        out = xp.where(xp.asarray(np.asarray(fixed, bool))[:, None], dxu, out)
+    return out
 
 
-def filter_wheels(xp, fori, cfg: BarrierConfig, poses, wheels):
-    """The certificate on wheel speeds: wheels [n, 2] (left, right) rad/s -> safe wheels [n, 2]."""
+def filter_wheels(xp, fori, cfg: BarrierConfig, poses, wheels, fixed=None):
+    """The certificate on wheel speeds: wheels [n, 2] (left, right) rad/s -> safe wheels [n, 2]
+    (fixed: as `filter_unicycle`; those robots' wheels come back as given)."""
     r, length = cfg.wheel_radius, cfg.axle_length
     left, right = wheels[:, 0], wheels[:, 1]
     dxu = xp.stack([r * (left + right) / 2, r * (right - left) / length], axis=1)
-    safe = filter_unicycle(xp, fori, cfg, poses, dxu)
+    safe = filter_unicycle(xp, fori, cfg, poses, dxu, fixed)
     v, w = safe[:, 0], safe[:, 1]
-    return xp.stack([(2 * v - length * w) / (2 * r), (2 * v + length * w) / (2 * r)], axis=1)
+    out = xp.stack([(2 * v - length * w) / (2 * r), (2 * v + length * w) / (2 * r)], axis=1)
+    if fixed is not None:
+        out = xp.where(xp.asarray(np.asarray(fixed, bool))[:, None], wheels, out)
+    return out

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from magic_mj import robot
 from magic_mj.robotarium import barrier
 
-SAFETY_FILTERS = ("none", "cbf")
+SAFETY_FILTERS = ("none", "cbf", "cbf-scripted")
+""""cbf": the certificate on every robot; "cbf-scripted": on the task's scripted robots (soccer's
+defenders) only, which then yield to the learners' commands, taken as given."""
 
 
 def _fori(n, body, init):
@@ -41,17 +44,23 @@ def barrier_config(cfg: barrier.BarrierConfig | dict | None = None) -> barrier.B
     return cfg
 
 
-def wheel_filter(kind: str, cfg: barrier.BarrierConfig | dict | None = None):
+def wheel_filter(kind: str, cfg: barrier.BarrierConfig | dict | None = None, learners=None):
     """(poses [n, 3], wheels [n, 2] rad/s) -> filtered wheels [n, 2], for `kind` in
-    SAFETY_FILTERS ("none": the identity)."""
+    SAFETY_FILTERS ("none": the identity; "cbf": every robot; "cbf-scripted": the robots not in
+    `learners` ([n] bool, numpy) yield to the learners' commands, which come back unchanged)."""
     if kind not in SAFETY_FILTERS:
         raise ValueError(f"unknown safety_filter {kind!r}; choose one of {SAFETY_FILTERS}")
     if kind == "none":
         return lambda poses, wheels: wheels
     bcfg = barrier_config(cfg)
+    fixed = None
+    if kind == "cbf-scripted":
+        if learners is None:
+            raise ValueError('safety_filter "cbf-scripted" needs the learners\' robot mask')
+        fixed = np.asarray(learners, bool)
 
     def apply(poses: jax.Array, wheels: jax.Array) -> jax.Array:
-        out = barrier.filter_wheels(jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32))
+        out = barrier.filter_wheels(jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32), fixed)
         # The certificate's (v, w) may ask more than a wheel can give; clipped per wheel here, as
         # the exported experiment does before set_velocities, so the wheel-limit check sees what
         # the robot is sent.

@@ -71,10 +71,14 @@ class RobotTaskConfig:
     params: robot.PhysicalParams = robot.PhysicalParams()
     randomize: dr_lib.DomainRandomization = dr_lib.DomainRandomization()
     """Domain randomization, noise and latency (all off by default)."""
-    safety_filter: Literal["none", "cbf"] = "none"
+    safety_filter: Literal["none", "cbf", "cbf-scripted"] = "none"
     """"cbf": every robot's commanded wheels pass the Robotarium's unicycle barrier certificate
     (`magic_mj.robotarium.barrier`, settings `barrier`) each control step, before the Robotarium's
-    checks, the clip and the physics, as a Robotarium script filters its commands."""
+    checks, the clip and the physics, as a Robotarium script filters its commands.
+    "cbf-scripted": only the task's scripted robots (soccer's defenders) are filtered, and they
+    take the whole of each constraint they share with a learner (the learners' commands are taken
+    as given and reach the motors and the checks unfiltered), so a collision left is one the
+    learners drive into."""
     barrier: barrier_lib.BarrierConfig = barrier_lib.BarrierConfig()
 
     def __post_init__(self) -> None:
@@ -105,13 +109,13 @@ class RobotTask(Env, abc.ABC):
         """[n_agents] robot index driven by each agent row; -1 for padding rows."""
         self.n_agents = int(self.agent_robot.shape[0])
         self.action_spec = cfg.action.spec()
-        self._safety = safety.wheel_filter(cfg.safety_filter, cfg.barrier)
         self.max_steps = cfg.max_steps
         self.decision_every = cfg.action.decision_every
         self._learner_rows = np.flatnonzero(self.agent_robot >= 0)
         self._learner_robots = self.agent_robot[self._learner_rows]
         present = np.zeros(self.scene.n_robots, bool)
         present[self._learner_robots] = True
+        self._safety = safety.wheel_filter(cfg.safety_filter, cfg.barrier, learners=present)
         self._is_learner_robot = jnp.asarray(present)
         self._row_robot = jnp.asarray(np.maximum(self.agent_robot, 0))
         self._row_valid = jnp.asarray(self.agent_robot >= 0, jnp.float32)[:, None]

@@ -53,12 +53,14 @@ def test_jax_filter_equals_the_numpy_one():
         np.testing.assert_allclose(got, want, atol=2e-3)
 
 
-def _drive(poses, wheels, steps, use_filter):
+def _drive(poses, wheels, steps, use_filter, fixed=None):
     """Kinematic unicycles (the Robotarium simulator's step) under fixed wheel commands."""
     cfg = barrier.BarrierConfig()
     min_gap, max_x = np.inf, -np.inf
     for _ in range(steps):
-        w = barrier.filter_wheels(*NP, cfg, poses, wheels) if use_filter else wheels
+        w = barrier.filter_wheels(*NP, cfg, poses, wheels, fixed) if use_filter else wheels
+        if fixed is not None:
+            np.testing.assert_array_equal(w[fixed], wheels[fixed])  # the given robots' commands pass
         w = np.clip(w, -12.5, 12.5)
         v, om = 0.016 * (w[:, 0] + w[:, 1]) / 2, 0.016 * (w[:, 1] - w[:, 0]) / 0.105
         poses = poses + 0.033 * np.stack([v * np.cos(poses[:, 2]), v * np.sin(poses[:, 2]), om], 1)
@@ -76,6 +78,24 @@ def test_filter_keeps_robots_apart_and_inside_the_arena():
     to_wall = np.array([[1.3, 0.0, 0.0]])
     assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=False)[1] > 1.6
     assert _drive(to_wall, np.full((1, 2), 12.5), 90, use_filter=True)[1] < 1.6
+
+
+def test_scripted_robots_yield_to_given_commands():
+    """safety_filter="cbf-scripted": robot 0's commands are taken as given (a learner), robot 1
+    (scripted) takes the whole constraint: it gets out of the way of a robot that drives at it."""
+    head_on = np.array([[-0.3, 0.0, 0.0], [0.3, 0.02, np.pi]])
+    fixed = np.array([True, False])
+    full = np.full((2, 2), 12.5)
+    assert _drive(head_on, full, 90, use_filter=True, fixed=fixed)[0] > 0.11  # both drive at each other
+    still = np.array([[12.5, 12.5], [0.0, 0.0]])
+    assert _drive(head_on, still, 90, use_filter=False)[0] < 0.05
+    assert _drive(head_on, still, 90, use_filter=True, fixed=fixed)[0] > 0.11  # the scripted one backs off
+    apply = jax.jit(safety.wheel_filter("cbf-scripted", learners=fixed))
+    out = np.asarray(apply(jnp.asarray([[-0.08, 0.0, 0.0], [0.08, 0.0, np.pi]], jnp.float32), jnp.asarray(still, jnp.float32)))
+    np.testing.assert_array_equal(out[0], still[0])
+    assert out[1].mean() < -1.0  # robot 1 reverses away from robot 0
+    with pytest.raises(ValueError, match="needs the learners"):
+        safety.wheel_filter("cbf-scripted")
 
 
 def test_filtered_wheels_stay_within_the_wheel_limit():
