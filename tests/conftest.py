@@ -5,6 +5,10 @@ import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Tests run a few steps of many programs: compile time is most of the suite's time. XLA:CPU's
+# backend optimisations cost more to compile than they save at these sizes (test_randomize.py: 247 s
+# -> 195 s on one core of this CPU). Inherited by the CLI subprocesses the tests start.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
 
 from magic_mj.platform import pin_single_core_on_cpu_hosts  # noqa: E402
 

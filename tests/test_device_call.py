@@ -39,7 +39,8 @@ def check_call(rc, text, out, runs):
     assert "all stages passed" in status
     # What the device may bring back: at most 8 files, each at most 16 MiB, no deeper folders.
     files = sorted(f.name for f in out.iterdir())
-    assert files == ["bench.tgz", "log.txt", "policies-grid.tgz", "policies-robot.tgz", "runs.tgz", "status.txt", "videos.tgz"]
+    grid = ["policies-grid.tgz"] if any(r.startswith(("pp-", "tj-")) for r in runs) else []
+    assert files == sorted(["bench.tgz", "log.txt", *grid, "policies-robot.tgz", "runs.tgz", "status.txt", "videos.tgz"])
     assert all(f.stat().st_size <= 16 * 2**20 for f in out.iterdir())
     with tarfile.open(out / "bench.tgz") as t:
         rows = [json.loads(line) for line in t.extractfile("./bench.jsonl").read().decode().splitlines()]
@@ -58,8 +59,10 @@ def check_call(rc, text, out, runs):
 
 
 def test_dry_run_runs_every_stage_and_packs_what_comes_back(tmp_path):
-    """Every stage, with one robot-task run (MJX: train, eval, video, export) and one grid run."""
-    runs = ("soccer-magic", "pp-magic-s0")
+    """Every stage, with one robot-task run (MJX: train, eval, video, export). (A grid run trains
+    through the same `launch` in the slow test below, and through eval/gpu_call_long.sh in
+    test_long_call_... here; it adds ~100 s of compiles to the default suite.)"""
+    runs = ("soccer-magic",)
     check_call(*call(tmp_path, ONLY=" ".join(runs)), runs)
 
 

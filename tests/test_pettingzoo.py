@@ -21,7 +21,8 @@ OVERRIDES = {
     "pursuit-5": {"kind": "discrete", "max_steps": 20},
     "grid-pp-easy": {},  # 20 steps
 }
-TASKS = tuple(OVERRIDES)
+# soccer-4v3 (one more compile of the same soccer code) only in the slow suite.
+TASKS = tuple(pytest.param(t, marks=pytest.mark.slow) if t == "soccer-4v3" else t for t in OVERRIDES)
 N_AGENTS = {"soccer-3v2": 3, "soccer-4v3": 4, "pursuit-5": 5, "grid-pp-easy": 3}
 
 
