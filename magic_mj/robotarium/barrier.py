@@ -119,9 +119,9 @@ def constraints(xp, cfg: BarrierConfig, points, n: int, fixed=None, u_fixed=None
     if fixed is not None and np.any(fixed):
         cols = np.repeat(np.asarray(fixed, bool), 2)
         b = b - a[:, cols] @ u_fixed.reshape(-1)[cols]
+        # A row left with no free robot (a pair of fixed robots, a fixed robot's walls) is now zero,
+        # and the normalisation below drops it (scale 0 for a and b alike).
         a = a * xp.asarray((~cols).astype(float))[None, :]
-        # A row left with no free robot (a pair of fixed robots, a fixed robot's walls) is dropped.
-        b = xp.where(xp.sum(a * a, axis=1) > 1e-18, b, 0.0)
     norm = xp.sqrt(xp.sum(a * a, axis=1))
     ok = norm > 1e-9
     scale = xp.where(ok, 1.0 / xp.where(ok, norm, 1.0), 0.0)
