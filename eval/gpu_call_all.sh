@@ -80,7 +80,7 @@ reap() {
 
 # --- benchmarks, each alone on the GPU -----------------------------------------------------------
 if [ -n "$DRY" ]; then
-  BENCH_ARGS="--only ${BENCH_ONLY:-3} --steps 1 --cpu-steps 10"
+  BENCH_ARGS="--only ${BENCH_ONLY:-3} --batch 8 --steps 1 --cpu-steps 10"  # batch 8: the compile, not a run of 1,024
   POLICY_ARGS="--methods magic --envs 8 --warmup 0 --repeats 1"
   RENDER_ARGS="--frames 2 --width 64 --height 48 --cameras top"
 else

@@ -1,26 +1,23 @@
-"""`magic-mj`: help texts, and bad input ends in one clear line (exit 2), never a traceback."""
+"""`magic-mj`: help texts, and bad input ends in one clear line (exit 2), never a traceback. Most
+cases run `main` in this process (tests/cli_util.py); the fresh-process tests run the real command."""
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tests.cli_util import cli, main_in_process
 
 
-def cli(*args, timeout=300):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run(
-        [sys.executable, "-m", "magic_mj.cli", *args], capture_output=True, text=True, cwd=ROOT, env=env, timeout=timeout
-    )
+def test_top_level_help_in_a_fresh_process():
+    proc = cli("--help")
+    assert proc.returncode == 0 and "usage" in proc.stdout.lower() and "train" in proc.stdout
 
 
 @pytest.mark.parametrize("cmd", ["train", "eval", "render", "demo", "robustness", "bench"])
-def test_every_subcommand_has_help(cmd):
-    proc = cli(cmd, "--help")
-    assert proc.returncode == 0 and "usage" in proc.stdout.lower()
+def test_every_subcommand_has_help(cmd, capsys):
+    rc, out, _ = main_in_process(capsys, cmd, "--help")
+    assert rc == 0 and "usage" in out.lower() and cmd in out
 
 
 @pytest.mark.parametrize(
@@ -38,17 +35,23 @@ def test_every_subcommand_has_help(cmd):
         (("bench", "--scene", "grid-pp-medium"), "no physics"),
     ],
 )
-def test_bad_input_is_one_clear_error(args, message):
-    proc = cli(*args)
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert message in proc.stderr
-    assert "Traceback" not in proc.stderr
+def test_bad_input_is_one_clear_error(args, message, capsys):
+    rc, out, err = main_in_process(capsys, *args)
+    assert rc == 2, out + err
+    assert message in err and len(err.strip().splitlines()) == 1, err
     assert not os.path.exists("/tmp/magic_mj_cli_x/checkpoints")
 
 
-def test_train_refuses_unknown_learner_at_parse_time():
-    proc = cli("train", "--learner", "sarsa")
-    assert proc.returncode != 0 and "sarsa" in proc.stderr
+def test_bad_input_in_a_fresh_process_is_one_line_without_traceback():
+    proc = cli("train", "--task", "soccer-3on2", "--out", "/tmp/magic_mj_cli_x")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "unknown task" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_train_refuses_unknown_learner_at_parse_time(capsys):
+    rc, _, err = main_in_process(capsys, "train", "--learner", "sarsa")
+    assert rc not in (0, None) and "sarsa" in err
 
 
 # --- happy paths: every command runs, in-process, on tiny settings; --json output parses --------

@@ -1,5 +1,7 @@
 """Domain randomization, noise, latency and message dropout."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,9 +16,21 @@ KEY = jax.random.key(3)
 POSES = [[-0.5, 0.0, 0.0], [0.5, 0.3, np.pi]]
 
 
+@functools.cache
+def pursuit(**settings):
+    """pursuit-2 with `settings`, one env object per settings, so that the tests sharing one (the
+    nominal env) share its compiled step."""
+    return magic_mj.make("pursuit-2", decision_every=1, **settings)
+
+
+@functools.cache
+def batched_step(env):
+    return jax.jit(jax.vmap(env.step))
+
+
 def run(env, actions_seq, batch=3):
     states = jax.vmap(env.reset)(jax.random.split(KEY, batch))
-    step = jax.jit(jax.vmap(env.step))
+    step = batched_step(env)
     out = []
     for a in actions_seq:
         states = step(states, jnp.broadcast_to(a, (batch, *a.shape)))
@@ -25,8 +39,8 @@ def run(env, actions_seq, batch=3):
 
 
 def test_zero_levels_equal_the_nominal_env_step_for_step():
-    nominal = magic_mj.make("pursuit-2", decision_every=1)
-    randomized = magic_mj.make("pursuit-2", decision_every=1, enabled=True)  # DR code path, zero levels
+    nominal = pursuit()
+    randomized = pursuit(enabled=True)  # DR code path, zero levels
     seq = [jnp.array([[12.0, 6.0], [-3.0, 9.0]])] * 8
     for a, b in zip(run(nominal, seq), run(randomized, seq), strict=True):
         np.testing.assert_array_equal(np.asarray(a.physics.qpos), np.asarray(b.physics.qpos))
@@ -61,8 +75,8 @@ def test_latency_shifts_the_applied_commands_by_exactly_k_control_steps():
 
 
 def test_actuation_and_observation_noise_perturb():
-    base = magic_mj.make("pursuit-2", decision_every=1)
-    noisy = magic_mj.make("pursuit-2", decision_every=1, actuation_noise=0.1, obs_noise=0.05)
+    base = pursuit()
+    noisy = pursuit(actuation_noise=0.1, obs_noise=0.05)
     seq = [jnp.full((2, 2), 6.0)] * 4
     a, b = run(base, seq)[-1], run(noisy, seq)[-1]
     assert np.abs(np.asarray(a.physics.qpos) - np.asarray(b.physics.qpos)).max() > 1e-4

@@ -20,6 +20,7 @@ from magic_mj.learn.reinforce import reinforce_loss
 from magic_mj.learn.rollout import init_rollout_state, rollout
 from magic_mj.learn.train import TrainConfig
 from magic_mj.tasks.toy import make_env
+from tests.cli_util import main_in_process
 from tests.learn.toy_policy import ToyPolicy
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -32,7 +33,8 @@ def toy_set():
     return envs, ToyPolicy(envs[0].obs_size, envs[0].action_spec, hidden=8)
 
 
-@pytest.mark.parametrize("batching", ["in_turn", "one_batch"])
+# one_batch's batching is also checked by the union-batch test below (default suite).
+@pytest.mark.parametrize("batching", ["in_turn", pytest.param("one_batch", marks=pytest.mark.slow)])
 def test_every_task_is_visited_uniformly(toy_set, batching):
     envs, policy = toy_set
     fns = mt.make_multitask_train(TrainConfig(num_envs=4, rollout_len=6, lr=1e-2), envs, policy, LABELS,
@@ -76,12 +78,13 @@ def _pad_agents(traj, width, key):
 
 
 PADDING_CASES = [  # (method, config, padding rows leave the real agents' outputs unchanged)
-    ("tarmac", policies.TarMACConfig(hid_size=8), True),
+    # MAGIC in the default suite; the others (another ~12 s compile each) in the slow one.
+    pytest.param("tarmac", policies.TarMACConfig(hid_size=8), True, marks=pytest.mark.slow),
     ("magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2, first_gat_normalize=True,
                           second_gat_normalize=True), True),  # fmt: skip
     # The reference's masking without renormalisation: each padding row adds exp(0) to a real
     # agent's attention denominator, so padding is not neutral (one_batch refuses to pad it).
-    ("magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2), False),
+    pytest.param("magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2), False, marks=pytest.mark.slow),
 ]
 
 
@@ -267,18 +270,18 @@ def test_fine_tuning_starts_from_the_multitask_parameters(mt_run):
         mt.load_init_params(run, jax.eval_shape(lambda k: mt.build_policy(other, env).init(k, 3), jax.random.key(0)))
 
 
-def test_command_line_bad_input_is_one_line(tmp_path):
+def test_command_line_bad_input_is_one_line(tmp_path, capsys):
     (tmp_path / "empty.toml").write_text('method = "magic"\n')
-    p = cli("train-multitask", "--config", tmp_path / "empty.toml", "--out", tmp_path / "o")
-    assert p.returncode == 2 and "task set is empty" in p.stderr and "Traceback" not in p.stderr
-    p = cli("zeroshot", "--run", tmp_path)
-    assert p.returncode == 2 and "not a multi-task run" in p.stderr
+    rc, _, err = main_in_process(capsys, "train-multitask", "--config", tmp_path / "empty.toml", "--out", tmp_path / "o")
+    assert rc == 2 and "task set is empty" in err and len(err.strip().splitlines()) == 1, err
+    rc, _, err = main_in_process(capsys, "zeroshot", "--run", tmp_path)
+    assert rc == 2 and "not a multi-task run" in err and len(err.strip().splitlines()) == 1, err
 
 
 @pytest.mark.parametrize("cmd", ["train-multitask", "zeroshot"])
-def test_help(cmd):
-    p = cli(cmd, "--help")
-    assert p.returncode == 0 and "usage" in p.stdout.lower()
+def test_help(cmd, capsys):
+    rc, out, _ = main_in_process(capsys, cmd, "--help")
+    assert rc == 0 and "usage" in out.lower()
 
 
 @pytest.mark.slow
