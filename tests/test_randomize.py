@@ -48,7 +48,7 @@ def test_zero_levels_equal_the_nominal_env_step_for_step():
 
 
 def test_randomized_fields_vary_across_envs_within_range_and_stay_fixed():
-    env = magic_mj.make("pursuit-2", decision_every=1, dr_mass=0.3, dr_friction=0.2, dr_wheel_radius=0.05)
+    env = pursuit(dr_mass=0.3, dr_friction=0.2, dr_wheel_radius=0.05)
     states = run(env, [jnp.zeros((2, 2))] * 3, batch=64)
     first, last = states[0].task.dr, states[-1].task.dr
     mass = np.asarray(first["mass"])
@@ -64,7 +64,7 @@ def test_randomized_fields_vary_across_envs_within_range_and_stay_fixed():
 
 def test_latency_shifts_the_applied_commands_by_exactly_k_control_steps():
     k = 2
-    env = magic_mj.make("pursuit-2", decision_every=1, latency=k)
+    env = pursuit(latency=k)
     rng = np.random.default_rng(0)
     seq = [jnp.asarray(rng.uniform(-10, 10, (2, 2)), jnp.float32) for _ in range(6)]
     states = run(env, seq, batch=1)

@@ -7,6 +7,8 @@ import pathlib
 import subprocess
 import sys
 
+from tests.cli_util import cli
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -89,8 +91,7 @@ def test_comm_efficiency_table_evaluates_runs_with_and_without_links(tmp_path):
     recipe = tmp_path / "r.toml"
     recipe.write_text('task = "toy-comm"\nmethod = "magic"\n[task_overrides]\nmax_steps = 4\n[policy_overrides]\n'
                       'hid_size = 8\n[train]\nlearner = "ppo"\nnum_envs = 4\nrollout_len = 4\ntotal_steps = 32\n')  # fmt: skip
-    p = subprocess.run([sys.executable, "-m", "magic_mj.cli", "train", "--config", str(recipe), "--out", str(run), "--no-progress"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)  # fmt: skip
+    p = cli("train", "--config", recipe, "--out", run, "--no-progress")
     assert p.returncode == 0, p.stderr[-2000:]
     out = tmp_path / "out/t34"
     p = subprocess.run([sys.executable, "-m", "eval.table_comm_efficiency", "--runs", str(tmp_path / "runs"),

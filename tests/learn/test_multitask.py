@@ -3,7 +3,6 @@ bad input, and the command line: train on 4/5/6 agents, test zero-shot on 3 and 
 
 import dataclasses
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from magic_mj.learn.reinforce import reinforce_loss
 from magic_mj.learn.rollout import init_rollout_state, rollout
 from magic_mj.learn.train import TrainConfig
 from magic_mj.tasks.toy import make_env
-from tests.cli_util import main_in_process
+from tests.cli_util import cli, main_in_process
 from tests.learn.toy_policy import ToyPolicy
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -198,17 +197,11 @@ TINY = (
 )
 
 
-def cli(*args, timeout=2400):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "magic_mj.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=timeout)  # fmt: skip
-
-
 @pytest.fixture(scope="module")
 def mt_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("mt")
     (d / "tiny.toml").write_text(TINY)
-    p = cli("train-multitask", "--config", d / "tiny.toml", "--out", d / "run", "--no-progress")
+    p = cli("train-multitask", "--config", d / "tiny.toml", "--out", d / "run", "--no-progress", timeout=2400)
     assert p.returncode == 0, p.stderr[-3000:]
     return d / "run", json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -229,7 +222,7 @@ def zeroshot_out(mt_run):
     run, _ = mt_run
     out = run / "zeroshot.json"
     p = cli("zeroshot", "--run", run, "--task", "grid-pp-easy:n_predators=3,max_steps=5",
-            "grid-pp-easy:n_predators=8,max_steps=5", "--batches", 3, "--episodes", 2, "--out", out)  # fmt: skip
+            "grid-pp-easy:n_predators=8,max_steps=5", "--batches", 3, "--episodes", 2, "--out", out, timeout=2400)  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     return out
 
