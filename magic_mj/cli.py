@@ -78,6 +78,10 @@ class Train:
     newer ones are moved to superseded_checkpoints/)."""
     time_budget: float | None = None
     """Stop (after a checkpoint) once training has run this many seconds."""
+    init_from: str | None = None
+    """Fine-tuning: start the new run from this run's (or exported policy's, e.g.
+    magic_mj/pretrained/soccer-3v2-magic) parameters instead of the seed's; the optimiser starts
+    fresh. Recorded in recipe.json; the policy (method, preset, sizes) must be the same."""
     task_override: tuple[str, ...] = ()
     """Task config overrides, key=value (e.g. kind=discrete decision_every=3 robot_mass=0.3
     message_dropout=0.1); each value is checked against the config field's type."""
@@ -97,7 +101,7 @@ class Train:
 
 
 def cmd_train(a: Train) -> int:
-    from magic_mj import rundir
+    from magic_mj import rundir, runs
 
     if a.distributed or a.coordinator is not None:
         from magic_mj.learn import distributed
@@ -108,13 +112,14 @@ def cmd_train(a: Train) -> int:
                                ("num_devices", a.num_devices)) if v is not None}  # fmt: skip
     train.update(rundir.parse_train_overrides(a.train_override))
     requested = rundir.requested_recipe(a.config, {
-        "task": a.task, "method": a.algo, "train": train,
+        "task": a.task, "method": a.algo, "train": train, "init_from": a.init_from,
         "task_overrides": rundir.parse_free_overrides(a.task_override, "task"),
         "policy_overrides": rundir.parse_free_overrides(a.policy_override, "policy"),
     })  # fmt: skip
     plan = rundir.plan_training(requested, a.out, resume=a.resume, resume_step=a.resume_step)
+    init_params = runs.init_params(plan.experiment) if plan.resume_from is None else None
     plan.commit(report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr))
-    summary = _run_training(plan, a.time_budget, a.progress)
+    summary = _run_training(plan, a.time_budget, a.progress, init_params)
     final = summary.get("final", {})
     print(json.dumps({"out": str(plan.out), "updates": summary["updates"], "env_steps": summary["env_steps"],
                       "env_sps": summary["env_sps"], "success": final.get("success"),
@@ -123,7 +128,7 @@ def cmd_train(a: Train) -> int:
     return 0
 
 
-def _run_training(plan, time_budget: float | None, progress: bool) -> dict:
+def _run_training(plan, time_budget: float | None, progress: bool, init_params=None) -> dict:
     """Train the planned run; metrics.csv is fsynced with every checkpoint (and when stopping)."""
     from magic_mj import fileio
     from magic_mj.learn import train as train_lib
@@ -139,7 +144,8 @@ def _run_training(plan, time_budget: float | None, progress: bool) -> dict:
         return stop
 
     return train_lib.run_training(cfg, exp.env, exp.policy, plan.out, resume=plan.resume, progress=progress,
-                                  callbacks=[sync_and_budget], link_mask_fn=exp.link_mask_fn)  # fmt: skip
+                                  callbacks=[sync_and_budget], link_mask_fn=exp.link_mask_fn,
+                                  init_params=init_params)  # fmt: skip
 
 
 # --- eval ----------------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from magic_mj import config as config_lib
 from magic_mj import fileio
 
 POLICY_PRESETS = ("pp_medium", "pp_hard", "tj", "grf")
-RECIPE_KEYS = ("task", "task_overrides", "method", "policy_preset", "policy_overrides", "train")
+RECIPE_KEYS = ("task", "task_overrides", "method", "policy_preset", "policy_overrides", "train", "init_from")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,11 +43,14 @@ class Recipe:
     policy_overrides: tuple[tuple[str, Any], ...] = ()
     train: Any = None
     """A magic_mj.learn.train.TrainConfig (None: its defaults)."""
+    init_from: str | None = None
+    """Fine-tuning: a run directory or exported policy whose parameters a new run starts from (the
+    optimiser state starts fresh; `init_params`). None: parameters initialised from the seed."""
 
     def to_dict(self) -> dict[str, Any]:
         from magic_mj.learn.train import config_to_dict
 
-        return {
+        d = {
             "task": self.task,
             "task_overrides": dict(self.task_overrides),
             "method": self.method,
@@ -55,6 +58,9 @@ class Recipe:
             "policy_overrides": dict(self.policy_overrides),
             "train": config_to_dict(self.train) if self.train is not None else None,
         }
+        if self.init_from is not None:  # recipes without it keep the layout they always had
+            d["init_from"] = self.init_from
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Recipe:
@@ -77,6 +83,7 @@ class Recipe:
             policy_preset=preset,
             policy_overrides=_frozen_items(d.get("policy_overrides")),
             train=train_config(d.get("train")),
+            init_from=config_lib.coerce(d.get("init_from"), str | None, "init_from", "recipe"),
         )
 
 
@@ -300,6 +307,31 @@ def policy_source(policy: str = "run", run: str | None = None, task: str | None 
     env = make(task or "soccer-3v2", **task_overrides)
     actor = acting.scripted_actor(env) if policy == "scripted" else acting.random_actor(env)
     return env, policy, lambda deterministic: actor
+
+
+def init_params(exp: Experiment) -> Any:
+    """The parameters `exp.recipe.init_from` names, checked to fit `exp`'s policy (None when the
+    recipe has no init_from). FileNotFoundError / ValueError (one line) when the source is not a
+    run or an exported policy, or was trained for another policy (method, preset, observation or
+    action size)."""
+    if exp.recipe.init_from is None:
+        return None
+    import jax
+
+    source = pathlib.Path(exp.recipe.init_from)
+    if not (source / "recipe.json").is_file():
+        raise FileNotFoundError(f"init_from {str(source)!r} is not a run directory or exported policy (no recipe.json)")
+    loaded = load_run(source)
+    like = jax.eval_shape(lambda k: exp.policy.init(k, exp.env.n_agents), jax.random.key(0))
+    src, dst = loaded.recipe, exp.recipe
+    got = [tuple(x.shape) for x in jax.tree.leaves(loaded.params)]
+    want = [tuple(x.shape) for x in jax.tree.leaves(like)]
+    if src.method != dst.method or jax.tree.structure(loaded.params) != jax.tree.structure(like) or got != want:
+        raise ValueError(
+            f"init_from {str(source)!r}: its parameters ({src.method} on {src.task}) do not fit this run's policy "
+            f"({dst.method} on {dst.task}): method, preset, observation or action size differ"
+        )
+    return loaded.params
 
 
 def _check_shapes(params, like, where) -> None:

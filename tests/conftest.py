@@ -25,6 +25,8 @@ pin_single_core_on_cpu_hosts()
 
 import jax  # noqa: E402
 
-_CACHE = pathlib.Path(os.environ.get("MAGIC_MJ_JAX_CACHE", pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"))
+# Exported, so the CLI subprocesses the tests start share it (magic_mj.cli._setup_jax reads it)
+# instead of writing to the user's ~/.cache/magic_mj/jax.
+_CACHE = pathlib.Path(os.environ.setdefault("MAGIC_MJ_JAX_CACHE", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache")))
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -137,6 +137,39 @@ def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):
     assert recipe["train"]["num_envs"] == 2 and recipe["policy_overrides"] == {"hid_size": 8}
 
 
+def test_train_init_from_starts_from_the_given_parameters(policy_dir, tmp_path, capsys):
+    """Fine-tuning: the new run's parameters start at the source's (one small-lr update away from
+    them, far from the seed's own initialisation), and recipe.json records where they came from."""
+    import jax
+    import numpy as np
+
+    from magic_mj import runs
+
+    common = ("train", "--task", "toy-comm", "--num-envs", 2, "--rollout-len", 2, "--total-steps", 4, "--seed", 5,
+              "--policy-override", "hid_size=8", "--train-override", "lr=1e-6", "--no-progress")  # fmt: skip
+    run_cli(capsys, *common, "--out", tmp_path / "ft", "--init-from", policy_dir)
+    run_cli(capsys, *common, "--out", tmp_path / "scratch")
+    source = runs.load_run(policy_dir).params
+
+    def gap(run):
+        params = runs.load_run(tmp_path / run).params
+        return max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in
+                   zip(jax.tree.leaves(params), jax.tree.leaves(source), strict=True))  # fmt: skip
+
+    assert gap("ft") < 1e-4 < 0.05 < gap("scratch")
+    assert json.loads((tmp_path / "ft" / "recipe.json").read_text())["init_from"] == str(policy_dir)
+    assert "init_from" not in json.loads((tmp_path / "scratch" / "recipe.json").read_text())
+
+
+def test_train_init_from_refuses_another_policy_or_no_run_and_writes_nothing(policy_dir, tmp_path, capsys):
+    base = ("train", "--task", "toy-comm", "--num-envs", 2, "--rollout-len", 2, "--total-steps", 4, "--no-progress")
+    for extra, message in (((policy_dir, "--policy-override", "hid_size=16"), "do not fit this run's policy"),
+                           ((tmp_path / "nothing",), "is not a run directory or exported policy")):  # fmt: skip
+        rc, out, err = main_in_process(capsys, *base, "--out", tmp_path / "run", "--init-from", *extra)
+        assert rc != 0 and message in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "run").exists()
+
+
 def test_json_output_is_clean_in_a_fresh_process():
     """No line from mujoco-mjx's optional Warp backend ("Failed to import warp") on stdout."""
     proc = cli("eval", "--policy", "random", "--task", "toy-comm", "--episodes", "1", "--json")

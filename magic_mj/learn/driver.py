@@ -21,7 +21,14 @@ from magic_mj.learn import distributed
 from magic_mj.learn.logger import RunLogger
 from magic_mj.learn.rollout import LinkMaskFn
 from magic_mj.learn.stopping import GracefulStop
-from magic_mj.learn.train import RESUMABLE_FIELDS, TrainConfig, TrainState, config_to_dict, make_train
+from magic_mj.learn.train import (
+    RESUMABLE_FIELDS,
+    TrainConfig,
+    TrainState,
+    config_to_dict,
+    make_optimizer,
+    make_train,
+)
 from magic_mj.policies.base import Policy
 from magic_mj.tasks.base import Env
 
@@ -97,13 +104,16 @@ def run_training(
     progress: bool = True,
     callbacks: Sequence[Callback] = (),
     link_mask_fn: LinkMaskFn | None = None,
+    init_params: Any = None,
 ) -> dict[str, Any]:
     """Train with logging and checkpoints in `out_dir`; returns the JSON summary (also written).
 
     Writes out_dir/{metrics.csv, tb/, summary.json, learning_curves.png, config.json,
     checkpoints/<update>/}. resume=True continues from the latest checkpoint (bit-identical to an
     uninterrupted run with the same config); it starts fresh if there is none. Without resume an
-    out_dir that already holds checkpoints is refused rather than overwritten.
+    out_dir that already holds checkpoints is refused rather than overwritten. init_params
+    (fine-tuning): a run that starts fresh takes these policy parameters (same tree as
+    `policy.init`) instead of the seed's, with a fresh optimiser state; a resumed run ignores them.
 
     Raises OutputDirError (not writable / holds another run), ConfigMismatchError (resuming a
     checkpoint of another config, env or policy), CorruptCheckpointError.
@@ -120,6 +130,9 @@ def run_training(
             start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
         else:
             state = jax.jit(fns.init)(key)
+            if init_params is not None:
+                params = jax.tree.map(jax.numpy.asarray, init_params)
+                state = state.replace(params=params, opt_state=make_optimizer(config).init(params))
             start = (0, 0)
         state = place_on_devices(config, state)
         if distributed.is_writer():
