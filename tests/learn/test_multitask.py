@@ -263,6 +263,18 @@ def test_fine_tuning_starts_from_the_multitask_parameters(mt_run):
         mt.load_init_params(run, jax.eval_shape(lambda k: mt.build_policy(other, env).init(k, 3), jax.random.key(0)))
 
 
+@pytest.mark.parametrize("n", [3, 8])
+def test_committed_mt_magic_parameters_load_into_the_fine_tuning_recipes(n):
+    """docs/results/chapter4/mt-magic-pp10-456-s1 keeps its round-198 parameters (params item only)
+    so that Table 4.5's fine-tuning can start from them (`--init-from`) in a later session."""
+    recipe = mt.load_multitask_recipe(ROOT / f"train/mt-ft-pp10-{n}.toml")
+    env = mt.build_envs(recipe)[0]
+    like = jax.eval_shape(lambda k: mt.build_policy(recipe, env).init(k, n), jax.random.key(0))
+    params = mt.load_init_params(ROOT / "docs/results/chapter4/mt-magic-pp10-456-s1", like)
+    assert sum(x.size for x in jax.tree.leaves(params)) == 323_114  # pp_medium at obs 936
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(params))
+
+
 def test_command_line_bad_input_is_one_line(tmp_path, capsys):
     (tmp_path / "empty.toml").write_text('method = "magic"\n')
     rc, _, err = main_in_process(capsys, "train-multitask", "--config", tmp_path / "empty.toml", "--out", tmp_path / "o")
