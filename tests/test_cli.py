@@ -129,6 +129,18 @@ def test_demo_renders_the_shipped_policy(tmp_path, capsys):
     assert json.loads(out)["frames"] == 6 and (tmp_path / "d.mp4").stat().st_size > 0  # 2 decisions x 3
 
 
+def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
+    """magic_mj/pretrained/soccer-3v2-magic-cbf: the shipped policy fine-tuned under the barrier
+    certificate; it must act in an env that applies it (its recipe's safety_filter)."""
+    from magic_mj import runs
+
+    loaded = runs.load_run(runs.pretrained_dir("soccer-3v2-magic-cbf"))
+    assert loaded.env.cfg.safety_filter == "cbf" and loaded.recipe.init_from == "magic_mj/pretrained/soccer-3v2-magic"
+    shipped = runs.load_run(runs.pretrained_dir())
+    assert loaded.env.cfg.safety_filter != shipped.env.cfg.safety_filter
+    assert runs.read_run_recipe(runs.pretrained_dir()).method == loaded.recipe.method == "magic"
+
+
 def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):
     out = run_cli(capsys, "train", "--task", "toy-comm", "--num-envs", 2, "--rollout-len", 2, "--total-steps", 4,
                   "--policy-override", "hid_size=8", "--out", tmp_path / "run", "--no-progress")  # fmt: skip
