@@ -324,9 +324,7 @@ def init_params(exp: Experiment) -> Any:
     loaded = load_run(source)
     like = jax.eval_shape(lambda k: exp.policy.init(k, exp.env.n_agents), jax.random.key(0))
     src, dst = loaded.recipe, exp.recipe
-    got = [tuple(x.shape) for x in jax.tree.leaves(loaded.params)]
-    want = [tuple(x.shape) for x in jax.tree.leaves(like)]
-    if src.method != dst.method or jax.tree.structure(loaded.params) != jax.tree.structure(like) or got != want:
+    if src.method != dst.method or jax.tree.structure(loaded.params) != jax.tree.structure(like) or not same_shapes(loaded.params, like):
         raise ValueError(
             f"init_from {str(source)!r}: its parameters ({src.method} on {src.task}) do not fit this run's policy "
             f"({dst.method} on {dst.task}): method, preset, observation or action size differ"
@@ -334,12 +332,15 @@ def init_params(exp: Experiment) -> Any:
     return loaded.params
 
 
-def _check_shapes(params, like, where) -> None:
+def same_shapes(params, like) -> bool:
+    """Whether two parameter pytrees hold leaves of the same shapes, in order."""
     import jax
 
-    got = [tuple(x.shape) for x in jax.tree.leaves(params)]
-    want = [tuple(x.shape) for x in jax.tree.leaves(like)]
-    if got != want:
+    return [tuple(x.shape) for x in jax.tree.leaves(params)] == [tuple(x.shape) for x in jax.tree.leaves(like)]
+
+
+def _check_shapes(params, like, where) -> None:
+    if not same_shapes(params, like):
         raise ValueError(
             f"{where}: the stored parameters do not fit this task's policy (observation or action size "
             "differs); evaluate on a task with the same layout"

@@ -553,8 +553,9 @@ def load_init_params(run_dir: str | pathlib.Path, like: Any) -> Any:
         params = ckpt_lib.load_params(run_dir, like=like)
     except ckpt_lib.CorruptCheckpointError as e:
         raise ValueError(f"init_from {str(run_dir)!r}: its parameters do not fit this recipe's policy ({e})") from e
-    got = [tuple(x.shape) for x in jax.tree.leaves(params)]
-    if got != [tuple(x.shape) for x in jax.tree.leaves(like)]:
+    from magic_mj import runs
+
+    if not runs.same_shapes(params, like):
         raise ValueError(
             f"init_from {str(run_dir)!r}: its parameters do not fit this recipe's policy (method, preset, "
             "observation size or Meta-MAGIC inputs differ)"
