@@ -231,20 +231,36 @@ def run_episodes(env: Env, actor: Actor, n_episodes: int, batch: int | None = No
     """Run `n_episodes` full episodes, `batch` (default 256) at a time, and collect their
     metrics; each episode counts exactly once. record=True also keeps per-step graphs, alive
     masks, robot-task qpos and the task's overlays."""
+    return episode_runner(env, lambda _: actor, n_episodes, batch, record, progress)(None, seed)
+
+
+def episode_runner(env: Env, make_actor: Callable[[Any], Actor], n_episodes: int, batch: int | None = None,
+                   record: bool = False, progress: bool = False) -> Callable[[Any, int], EpisodeResults]:  # fmt: skip
+    """`run(params, seed)`: `run_episodes` for the actor `make_actor(params)` builds, compiled once
+    for every `params` of one structure (checkpoint selection evaluates many parameter sets; an
+    actor that closes over its parameters would compile again for each)."""
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
     if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
         raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
     batch = min(n_episodes, batch if batch is not None else 256)
     waves = math.ceil(n_episodes / batch)
-    wave = jax.jit(_wave_fn(env, actor, batch, record))
-    keys = jax.random.split(jax.random.key(seed), waves)
-    iterator = range(waves)
-    if progress:
-        from tqdm.auto import tqdm
+    wave = jax.jit(lambda params, key: _wave_fn(env, make_actor(params), batch, record)(key))
 
-        iterator = tqdm(iterator, desc=f"episodes {env.name}", unit="wave")
-    parts = [jax.device_get(wave(keys[w])) for w in iterator]
+    def run(params: Any, seed: int = 0) -> EpisodeResults:
+        keys = jax.random.split(jax.random.key(seed), waves)
+        iterator = range(waves)
+        if progress:
+            from tqdm.auto import tqdm
+
+            iterator = tqdm(iterator, desc=f"episodes {env.name}", unit="wave")
+        return _collect([jax.device_get(wave(params, keys[w])) for w in iterator], n_episodes, record)
+
+    return run
+
+
+def _collect(parts: list, n_episodes: int, record: bool) -> EpisodeResults:
+    """The waves' outputs as one EpisodeResults of the first `n_episodes` episodes."""
 
     def cat(arrays):
         return np.concatenate(arrays)[:n_episodes]

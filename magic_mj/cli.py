@@ -3,6 +3,7 @@
     magic-mj demo                                   # render the shipped MAGIC soccer policy
     magic-mj train --task soccer-3v2 --algo magic --learner ppo --out runs/soccer
     magic-mj eval --run runs/soccer --episodes 200 --json
+    magic-mj select-checkpoint --run runs/soccer --episodes 100   # best checkpoint -> runs/soccer/best
     magic-mj render --run runs/soccer --episodes 4 --out soccer.mp4
     magic-mj render --policy scripted --task pursuit-5 --out pursuit.mp4
     magic-mj robustness --run runs/a --run runs/b --param mass --levels 0,0.1,0.2,0.4
@@ -186,6 +187,45 @@ def cmd_eval(a: Eval) -> int:
     return 0
 
 
+@dataclasses.dataclass
+class SelectCheckpoint:
+    """Evaluate every kept checkpoint of a run on validation episodes (seed 2000; eval uses 1000+)
+    and export the best as a policy (default RUN/best), with selection.json/.csv/.png beside it."""
+
+    run: str
+    """Run directory (its checkpoints/; keep more with --train-override keep_checkpoints=N)."""
+    episodes: int = 100
+    """Validation episodes per checkpoint."""
+    metric: Literal["success", "return", "steps_taken"] = "success"
+    """Select by this (steps_taken: lower is better)."""
+    mode: Literal["deterministic", "stochastic"] = "deterministic"
+    min_feasible: float | None = None
+    """Only checkpoints with at least this fraction of control steps passing the Robotarium checks."""
+    stride: int = 1
+    """Every stride-th checkpoint, counted back from the newest."""
+    batch: int = 256
+    out: str | None = None
+    """Where the selected policy goes (default RUN/best)."""
+    task_override: tuple[str, ...] = ()
+    """Task config overrides for the validation episodes, key=value."""
+    progress: bool = True
+
+
+def cmd_select_checkpoint(a: SelectCheckpoint) -> int:
+    from magic_mj import rundir, selection
+
+    result = selection.select_checkpoint(
+        a.run, episodes=a.episodes, metric=a.metric, mode=a.mode, min_feasible=a.min_feasible, stride=a.stride,
+        batch=a.batch, out=a.out, task_overrides=rundir.parse_free_overrides(a.task_override, "task"),
+        progress=a.progress,
+    )  # fmt: skip
+    best = result["selected"]
+    out = a.out or str(pathlib.Path(a.run) / "best")
+    print(json.dumps({"out": out, "update": int(best["update"]), "env_steps": best["env_steps"], a.metric: best[a.metric],
+                      "feasible": best.get("feasible"), "checkpoints": len(result["checkpoints"])}))  # fmt: skip
+    return 0
+
+
 # --- render / demo -------------------------------------------------------------------------------
 
 
@@ -329,6 +369,7 @@ COMMANDS = {
     # name: (arguments dataclass, handler(arguments) -> exit status); one row per subcommand.
     "train": (Train, cmd_train),
     "eval": (Eval, cmd_eval),
+    "select-checkpoint": (SelectCheckpoint, cmd_select_checkpoint),
     "render": (Render, cmd_render),
     "demo": (Demo, cmd_demo),
     "robustness": (Robustness, cmd_robustness),

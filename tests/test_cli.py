@@ -14,7 +14,7 @@ def test_top_level_help_in_a_fresh_process():
     assert proc.returncode == 0 and "usage" in proc.stdout.lower() and "train" in proc.stdout
 
 
-@pytest.mark.parametrize("cmd", ["train", "eval", "render", "demo", "robustness", "bench"])
+@pytest.mark.parametrize("cmd", ["train", "eval", "select-checkpoint", "render", "demo", "robustness", "bench"])
 def test_every_subcommand_has_help(cmd, capsys):
     rc, out, _ = main_in_process(capsys, cmd, "--help")
     assert rc == 0 and "usage" in out.lower() and cmd in out
