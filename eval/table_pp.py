@@ -44,15 +44,20 @@ def main() -> None:
     table = {}
     lines = ["| task | method | seeds | env steps | steps taken (ours) | thesis |", "|---|---|---|---|---|---|"]
     for (task, method), runs in sorted(curves.items()):
-        best = [min(v for v in r["steps_taken"] if math.isfinite(v)) for r in runs if any(math.isfinite(v) for v in r["steps_taken"])]
+        runs = [r for r in runs if any(math.isfinite(v) for v in r["steps_taken"])]
+        at = [min((v, x) for v, x in zip(r["steps_taken"], r["env_steps"], strict=True) if math.isfinite(v)) for r in runs]
+        best = [v for v, _ in at]
         n = len(best)
         mean, se = mean_se(best)
-        steps = max(r["env_steps"][-1] for r in runs if r["env_steps"])
+        per_run = [r["env_steps"][-1] for r in runs]
+        steps = max(per_run)
         th = THESIS.get(task, {}).get(method)
         table[f"{task}/{method}"] = {"seeds": n, "best_steps_taken": best, "mean": mean, "se": se, "env_steps": steps,
+                                     "env_steps_per_run": per_run, "best_at_env_steps": [x for _, x in at],
                                      "thesis": th, "runs": [r["run"] for r in runs]}  # fmt: skip
         ours = f"{mean:.2f} +- {se:.2f}" if n > 1 else f"{mean:.2f}"
-        lines.append(f"| {task} | {method} | {n} | {steps:.3g} | {ours} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
+        span = f"{min(per_run):.3g}" if min(per_run) == steps else f"{min(per_run):.3g}-{steps:.3g}"
+        lines.append(f"| {task} | {method} | {n} | {span} | {ours} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
     out = write_table(args.out, lines, table)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

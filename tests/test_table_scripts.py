@@ -31,12 +31,16 @@ def run_script(name: str, runs: pathlib.Path, out: pathlib.Path) -> dict:
 def test_table_3_1_takes_each_seeds_best_smoothed_steps(tmp_path):
     # Seed 0 falls from 40 to 13, seed 1 to 14; a 10-row trailing mean ends at the last ten rows' mean.
     fake_run(tmp_path / "runs/s0", "grid-pp-medium", "magic", "steps_taken", [40.0] * 5 + [13.0] * 10)
-    fake_run(tmp_path / "runs/s1", "grid-pp-medium", "magic", "steps_taken", [40.0] * 5 + [14.0] * 10)
+    fake_run(tmp_path / "runs/s1", "grid-pp-medium", "magic", "steps_taken", [40.0] * 5 + [14.0] * 12)
     fake_run(tmp_path / "runs/tj", "grid-tj-easy", "magic", "success", [0.5] * 3)  # not a pp run: skipped
     row = run_script("table_pp", tmp_path / "runs", tmp_path / "out/t31")["grid-pp-medium/magic"]
     assert row["seeds"] == 2 and sorted(row["best_steps_taken"]) == [13.0, 14.0]
     assert math.isclose(row["mean"], 13.5) and math.isclose(row["se"], 0.5)
-    assert row["thesis"] == [12.72, 0.03] and row["env_steps"] == 15000
+    assert row["thesis"] == [12.72, 0.03] and row["env_steps"] == 17000
+    # Runs of different lengths: each one's length and where its best was reached.
+    by_run = dict(zip(row["runs"], zip(row["env_steps_per_run"], row["best_at_env_steps"], strict=True), strict=True))
+    assert by_run == {"s0": (15000, 15000), "s1": (17000, 15000)}
+    assert "| 1.5e+04-1.7e+04 |" in (tmp_path / "out/t31.md").read_text()
 
 
 def test_table_3_2_reports_success_beside_the_thesis(tmp_path):
