@@ -89,3 +89,16 @@ def test_bad_requests_are_one_line(run_dir, tmp_path, capsys, extra, message):
 def test_an_exported_policy_has_nothing_to_select(run_dir, selected, capsys):
     rc, _, err = main_in_process(capsys, "select-checkpoint", "--run", run_dir / "best", "--no-progress")
     assert rc == 2 and "has no checkpoints to select from" in err, err
+
+
+def test_the_docs_figure_script_plots_a_selection(run_dir, selected, tmp_path):
+    import subprocess
+    import sys
+
+    from tests.cli_util import ROOT
+
+    out = tmp_path / "sel.png"
+    p = subprocess.run([sys.executable, "docs/results/soccer_selection.py", str(out), f"toy={run_dir / 'best'}"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert out.stat().st_size > 1000
