@@ -5,6 +5,7 @@ packs what the device would bring back; `eval/device_kit.sh` lists the wheels an
 import json
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -80,6 +81,10 @@ def test_a_failed_stage_is_loud_and_fails_the_call(tmp_path):
     assert (out / "bench.tgz").is_file()  # packed even though the stage failed
 
 
+KIT_MIB = 25
+"""What eval/device_kit.sh builds (.whl and .gl), rounded up."""
+
+
 def kit(**env):
     return subprocess.run(["bash", "eval/device_kit.sh"], cwd=ROOT, env={**os.environ, **env}, capture_output=True,
                           text=True, timeout=120)  # fmt: skip
@@ -95,6 +100,10 @@ def test_device_kit_lists_what_the_device_lacks_and_checks_the_carried_size():
     assert "skip imageio-ffmpeg" in p.stderr
     p = kit(SIZE_ONLY="1", PY=sys.executable)
     assert p.returncode == 0 and "of the 64 MiB limit" in p.stdout, p.stderr
+    # The tree travels with every call beside the kit (.whl and .gl: 23.9 MiB, 2026-12-18), so
+    # committed results must leave it room: packed checkpoints once pushed a call over the limit.
+    tree_mib = float(re.search(r"tree ([0-9.]+)", p.stdout).group(1))
+    assert tree_mib <= 64 - KIT_MIB, f"the tracked tree is {tree_mib} MiB: a device call carrying the kit would exceed 64 MiB"
     p = kit(SIZE_ONLY="1", LIMIT_MIB="1", PY=sys.executable)
     assert p.returncode == 1 and "FAILED" in p.stderr and "over the 1 MiB limit" in p.stderr
 
