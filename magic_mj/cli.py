@@ -220,8 +220,7 @@ def cmd_select_checkpoint(a: SelectCheckpoint) -> int:
         progress=a.progress,
     )  # fmt: skip
     best = result["selected"]
-    out = a.out or str(pathlib.Path(a.run) / "best")
-    print(json.dumps({"out": out, "update": int(best["update"]), "env_steps": best["env_steps"], a.metric: best[a.metric],
+    print(json.dumps({"out": result["out"], "update": int(best["update"]), "env_steps": best["env_steps"], a.metric: best[a.metric],
                       "feasible": best.get("feasible"), "checkpoints": len(result["checkpoints"])}))  # fmt: skip
     return 0
 

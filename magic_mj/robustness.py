@@ -56,8 +56,7 @@ def sweep(
                 over[field] = getattr(dr, field)
             # The same assembly as training and eval; message dropout / noise act on the policy.
             exp = runs.assemble(runs.with_task(base.recipe, **over), **messages)
-            actor = acting.policy_actor(base.policy, base.params, exp.env, link_mask_fn=exp.link_mask_fn,
-                                        message_noise=exp.message_noise)  # fmt: skip
+            actor = runs.run_actor(exp, base.params, deterministic=False)
             res = acting.run_episodes(exp.env, actor, episodes, batch=batch, seed=seed)
             entry = {"level": level, "success": _mean_ci(res.metrics["success"])}
             if "control_steps" in res.metrics:

@@ -293,13 +293,7 @@ def policy_source(policy: str = "run", run: str | None = None, task: str | None 
         if run is None:
             raise ValueError("give --run DIR, or --policy scripted|random with --task NAME")
         loaded = load_run(run, task=task, **task_overrides)
-        exp = loaded.experiment
-
-        def make_actor(deterministic: bool):
-            return acting.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic,
-                                       link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise)  # fmt: skip
-
-        return loaded.env, loaded.recipe.method, make_actor
+        return loaded.env, loaded.recipe.method, lambda d: run_actor(loaded.experiment, loaded.params, d)
     if policy not in ("scripted", "random"):
         raise ValueError(f"unknown policy {policy!r}; choose run, scripted or random")
     from magic_mj.tasks.registry import make
@@ -307,6 +301,15 @@ def policy_source(policy: str = "run", run: str | None = None, task: str | None 
     env = make(task or "soccer-3v2", **task_overrides)
     actor = acting.scripted_actor(env) if policy == "scripted" else acting.random_actor(env)
     return env, policy, lambda deterministic: actor
+
+
+def run_actor(exp: Experiment, params: Any, deterministic: bool):
+    """The actor of `exp`'s policy with `params`, with its task's message dropout and noise (what
+    eval, render and checkpoint selection act with)."""
+    from magic_mj import acting
+
+    return acting.policy_actor(exp.policy, params, exp.env, deterministic=deterministic,
+                               link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise)  # fmt: skip
 
 
 def init_params(exp: Experiment) -> Any:

@@ -71,37 +71,31 @@ def select_checkpoint(
     run = pathlib.Path(run)
     exp = runs.assemble(runs.with_task(runs.read_run_recipe(run), None, **(task_overrides or {})))
     ckpt_dir = run / "checkpoints"
-    steps = []
-    if ckpt_dir.is_dir():
-        with ckpt_lib.Checkpointer(ckpt_dir, read_only=True) as ckpt:
-            steps = ckpt.steps()
-    if not steps:
-        raise ValueError(f"{str(run)!r} has no checkpoints to select from (an exported policy has one set of parameters)")
-    steps = sorted(set(steps[::-1][::stride]))  # every stride-th counted back from the newest
-    out = fileio.ensure_writable_dir(run / "best" if out is None else out)
+    nothing = ValueError(f"{str(run)!r} has no checkpoints to select from (an exported policy has one set of parameters)")
+    if not ckpt_dir.is_dir():
+        raise nothing
     env, policy = exp.env, exp.policy
     like = jax.eval_shape(lambda k: policy.init(k, env.n_agents), jax.random.key(0))
-
-    def make_actor(params):
-        return acting.policy_actor(policy, params, env, deterministic=mode == "deterministic",
-                                   link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise)  # fmt: skip
-
-    evaluate_params = acting.episode_runner(env, make_actor, episodes, batch=batch)
+    evaluate_params = acting.episode_runner(
+        env, lambda params: runs.run_actor(exp, params, deterministic=mode == "deterministic"), episodes, batch=batch
+    )
     rows = []
-    iterator = steps
-    if progress:
-        from tqdm.auto import tqdm
+    with ckpt_lib.Checkpointer(ckpt_dir, read_only=True) as ckpt:
+        steps = ckpt.steps()
+        if not steps:
+            raise nothing
+        steps = sorted(set(steps[::-1][::stride]))  # every stride-th counted back from the newest
+        out = fileio.ensure_writable_dir(run / "best" if out is None else out)
+        iterator = steps
+        if progress:
+            from tqdm.auto import tqdm
 
-        iterator = tqdm(steps, desc="checkpoints", unit="ckpt")
-    for step in iterator:
-        meta = ckpt_lib.load_meta(run, step)
-        params = ckpt_lib.load_params(run, step, like=like)
-        rows.append(_row(step, meta, evaluate_params(params, seed).metrics))
-        if min_feasible is not None and "feasible" not in rows[0]:
-            raise ValueError(f"--min-feasible: {env.name} has no Robotarium feasibility checks (a robot task has)")
-        if metric not in rows[0]:
-            raise ValueError(f"{env.name} does not report {metric!r}; choose one of "
-                             f"{', '.join(m for m in HIGHER_IS_BETTER if m in rows[0])}")  # fmt: skip
+            iterator = tqdm(steps, desc="checkpoints", unit="ckpt")
+        for step in iterator:
+            metrics = evaluate_params(ckpt.restore_params(step, like), seed).metrics
+            rows.append(_row(step, ckpt.read_meta(step), metrics))
+            if len(rows) == 1:  # what the task reports is known after its first checkpoint
+                _check_reported(rows[0], metric, min_feasible, env.name)
     eligible = [r for r in rows if min_feasible is None or r.get("feasible", math.nan) >= min_feasible]
     if not eligible:
         best_feasible = max((r.get("feasible", math.nan) for r in rows), default=math.nan)
@@ -110,13 +104,20 @@ def select_checkpoint(
     sign = 1.0 if HIGHER_IS_BETTER[metric] else -1.0
     best = max(eligible, key=lambda r: (sign * r[metric], r["update"]))
     runs.export_policy(run, out, step=int(best["update"]))
-    result = {"run": str(run), "metric": metric, "mode": mode, "episodes": episodes, "validation_seed": seed,
+    result = {"run": str(run), "out": str(out), "metric": metric, "mode": mode, "episodes": episodes, "validation_seed": seed,
               "min_feasible": min_feasible, "task_overrides": task_overrides or {}, "selected": best,
               "checkpoints": rows}  # fmt: skip
     fileio.atomic_write_text(out / "selection.json", json.dumps(fileio.json_ready(result), indent=2))
     fileio.atomic_write_text(out / "selection.csv", _csv(rows))
     _plot(rows, best, metric, run, out / "selection.png")
     return result
+
+
+def _check_reported(row: dict[str, float], metric: str, min_feasible: float | None, task: str) -> None:
+    if min_feasible is not None and "feasible" not in row:
+        raise ValueError(f"--min-feasible: {task} has no Robotarium feasibility checks (a robot task has)")
+    if metric not in row:
+        raise ValueError(f"{task} does not report {metric!r}; choose one of {', '.join(m for m in HIGHER_IS_BETTER if m in row)}")
 
 
 def _row(step: int, meta: dict[str, Any], metrics: dict[str, np.ndarray]) -> dict[str, float]:
