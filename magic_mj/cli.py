@@ -274,9 +274,13 @@ def cmd_render(a: Render) -> int:
 
 @dataclasses.dataclass
 class Demo:
-    """Render the pretrained MAGIC soccer-3v2 policy shipped with magic_mj to an MP4."""
+    """Render a pretrained MAGIC soccer-3v2 policy shipped with magic_mj to an MP4."""
 
     out: str = "demo.mp4"
+    policy: str = "soccer-3v2-magic-cbf"
+    """A policy in magic_mj/pretrained: soccer-3v2-magic-cbf (trained with the Robotarium's barrier
+    certificate in the env: every control step passes the Robotarium's checks) or soccer-3v2-magic
+    (trained without it: it scores by contesting the ball and collides)."""
     episodes: int = 1
     camera: str = "top"
     seed: int = 0
@@ -289,7 +293,7 @@ class Demo:
 def cmd_demo(a: Demo) -> int:
     from magic_mj import rundir, runs, video  # main() selected the headless GL backend
 
-    info = video.render_to_file(out=a.out, run=str(runs.pretrained_dir()), policy="run", episodes=a.episodes,
+    info = video.render_to_file(out=a.out, run=str(runs.pretrained_dir(a.policy)), policy="run", episodes=a.episodes,
                                 camera=a.camera, seed=a.seed, details=True,
                                 task_overrides=rundir.parse_free_overrides(a.task_override, "task"))  # fmt: skip
     _print_written(info, a.json)

@@ -389,7 +389,17 @@ def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: i
     return dest
 
 
+def pretrained_names() -> list[str]:
+    """The policies shipped in magic_mj/pretrained."""
+    from importlib import resources
+
+    root = pathlib.Path(str(resources.files("magic_mj").joinpath("pretrained")))
+    return sorted(p.name for p in root.iterdir() if (p / "params.msgpack").is_file())
+
+
 def pretrained_dir(name: str = "soccer-3v2-magic") -> pathlib.Path:
     from importlib import resources
 
+    if name not in pretrained_names():
+        raise ValueError(f"no shipped policy {name!r}; choose from {pretrained_names()}")
     return pathlib.Path(str(resources.files("magic_mj").joinpath("pretrained", name)))

@@ -127,6 +127,14 @@ def test_export_policy_round_trips(policy_dir, tmp_path):
 def test_demo_renders_the_shipped_policy(tmp_path, capsys):
     out = run_cli(capsys, "demo", "--out", tmp_path / "d.mp4", "--task-override", "max_steps=2", "--json")
     assert json.loads(out)["frames"] == 6 and (tmp_path / "d.mp4").stat().st_size > 0  # 2 decisions x 3
+    from magic_mj import cli as cli_lib
+
+    # The default is the feasible policy (trained with the barrier certificate); a name that is not
+    # shipped is refused with the names that are.
+    assert cli_lib.Demo().policy == "soccer-3v2-magic-cbf"
+    assert cli_lib.main(["demo", "--policy", "soccer-9v9", "--out", str(tmp_path / "x.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert "no shipped policy 'soccer-9v9'" in err and "soccer-3v2-magic-cbf" in err and not (tmp_path / "x.mp4").exists()
 
 
 def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
@@ -139,6 +147,24 @@ def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
     shipped = runs.load_run(runs.pretrained_dir())
     assert loaded.env.cfg.safety_filter != shipped.env.cfg.safety_filter
     assert runs.read_run_recipe(runs.pretrained_dir()).method == loaded.recipe.method == "magic"
+
+
+@pytest.mark.parametrize("method", ["magic", "nocomm"])
+def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
+    """train/soccer-3v2-*-ppo-cbf-refund.toml: the certificate on and the progress reward repaid;
+    the shipped barrier policy's recipe is the MAGIC one's, with the shipped policy as its start."""
+    import dataclasses
+
+    from magic_mj import runs
+
+    recipe = runs.load_recipe(f"train/soccer-3v2-{method}-ppo-cbf-refund.toml")
+    env = runs.build_env(recipe)
+    assert recipe.method == method and env.cfg.safety_filter == "cbf"
+    assert dict(env.cfg.shaping)["progress_refund"] == dict(env.cfg.shaping)["ball_progress"] == 3.0
+    assert (recipe.train.learner, recipe.train.teacher_coef, recipe.train.num_envs) == ("ppo", 0.0, 64)
+    if method == "magic":
+        shipped = runs.read_run_recipe(runs.pretrained_dir("soccer-3v2-magic-cbf"))
+        assert dataclasses.replace(shipped, init_from=None, train=dataclasses.replace(shipped.train, seed=0)) == recipe
 
 
 def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):

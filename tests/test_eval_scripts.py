@@ -38,3 +38,33 @@ def test_eval_scripts_import_magic_mj_without_sys_path_edits():
     from eval import table_comm_efficiency  # the shared helpers come from magic_mj.results
 
     assert table_comm_efficiency.mean_se([1.0, 3.0]) == (2.0, 1.0)
+
+
+def test_soccer_curves_plots_labelled_runs_and_refuses_a_shared_label(tmp_path):
+    import subprocess
+    import sys
+
+    cols = "update,env_steps,success,control_steps,feas/any_steps"
+    for name, succ in (("a", 0.1), ("b", 0.5)):
+        run = tmp_path / name / "run"
+        run.mkdir(parents=True)
+        rows = [f"{u},{2048 * u},{succ if u > 1 else 'nan'},512,{u % 2}" for u in range(1, 13)]
+        (run / "metrics.csv").write_text("\n".join([cols, *rows]) + "\n")
+
+    def plot(*runs):
+        return subprocess.run([sys.executable, "docs/results/soccer_curves.py", str(tmp_path / "c.png"), *runs],
+                              cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+
+    p = plot(f"old={tmp_path / 'a' / 'run'}", f"new={tmp_path / 'b' / 'run'}")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "c.png").stat().st_size > 1000
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("soccer_curves", ROOT / "docs/results/soccer_curves.py")
+    soccer_curves = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(soccer_curves)  # importing it draws nothing
+    steps, success, feasible = soccer_curves.curves(tmp_path / "b" / "run")
+    assert steps[0] == pytest.approx(2.048) and success[-1] == pytest.approx(0.5)
+    assert feasible[-1] == pytest.approx(1 - 0.5 / 512, abs=1e-3)  # 1 failing step in every other update
+    p = plot(str(tmp_path / "a" / "run"), str(tmp_path / "b" / "run"))  # both folders are named "run"
+    assert p.returncode == 1 and "share a label" in p.stderr

@@ -1,8 +1,8 @@
 """Learning curves of soccer runs: success and feasible-step rate against env steps.
 
-    python docs/results/soccer_curves.py OUT.png RUN_DIR [RUN_DIR ...]
+    python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR [[LABEL=]RUN_DIR ...]
 
-Each RUN_DIR is a `magic-mj train` run (its metrics.csv). Both panels show the training episodes
+Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder name). Both panels show the training episodes
 that ended in each update, as a running mean over 10 logged updates; the feasible-step rate is
 1 - feas/any_steps / control_steps (control steps passing all three Robotarium checks).
 """
@@ -49,15 +49,19 @@ def curves(run: pathlib.Path) -> tuple[list[float], list[float], list[float]]:
 def main() -> None:
     if len(sys.argv) < 3:
         sys.exit(__doc__)
-    out, runs = pathlib.Path(sys.argv[1]), [pathlib.Path(p) for p in sys.argv[2:]]
-    missing = [str(r) for r in runs if not (r / "metrics.csv").is_file()]
+    out = pathlib.Path(sys.argv[1])
+    labelled = [a.split("=", 1) if "=" in a else [pathlib.Path(a).name, a] for a in sys.argv[2:]]
+    runs = {label: pathlib.Path(path) for label, path in labelled}
+    if len(runs) < len(labelled):
+        sys.exit("two runs share a label: give each LABEL=RUN_DIR")
+    missing = [str(r) for r in runs.values() if not (r / "metrics.csv").is_file()]
     if missing:
         sys.exit(f"no metrics.csv in {', '.join(missing)}: not a training run (yet)")
     fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for run in runs:
+    for label, run in runs.items():
         steps, success, feasible = curves(run)
-        ax_s.plot(steps, success, label=run.name)
-        ax_f.plot(steps, feasible, label=run.name)
+        ax_s.plot(steps, success, label=label)
+        ax_f.plot(steps, feasible, label=label)
     ax_s.set(xlabel="env steps (thousands)", ylabel="success (training episodes)")
     ax_f.set(xlabel="env steps (thousands)", ylabel="feasible control steps")
     ax_s.legend(fontsize=7)

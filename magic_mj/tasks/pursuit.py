@@ -232,7 +232,7 @@ class Pursuit(RobotTask):
         new = rule.replace(prey=prey, arrived=arrived, captured=captured)
         return new, done, done
 
-    def reward(self, before, after, terminated, success):
+    def reward(self, before, after, terminated, truncated, success):
         searching = ~after.arrived & self._real
         if self.cfg.evade:
             searching = searching & ~after.captured

@@ -223,7 +223,7 @@ class RobotTask(Env, abc.ABC):
         t = state.t + 1
         truncated = (t >= self.max_steps) & ~terminated
         alive_before = state.alive
-        reward = self.reward(rule0, task.rule, terminated, success) * alive_before
+        reward = self.reward(rule0, task.rule, terminated, truncated, success) * alive_before
         task = task.replace(rule=self.end_of_decision(task.rule))
         alive = self.agent_alive(task.rule)
         done = terminated | truncated
@@ -307,8 +307,9 @@ class RobotTask(Env, abc.ABC):
         """After each control step: -> (rule state, terminated now [], success []) ."""
 
     @abc.abstractmethod
-    def reward(self, rule_before, rule_after, terminated, success) -> jax.Array:
-        """[n_agents] reward of one decision step."""
+    def reward(self, rule_before, rule_after, terminated, truncated, success) -> jax.Array:
+        """[n_agents] reward of one decision step (terminated / truncated: this step ends the
+        episode by the task's rules / by the time limit)."""
 
     def end_of_decision(self, rule):
         return rule

@@ -47,14 +47,19 @@ from magic_mj.tasks import robot_task
 from magic_mj.tasks.robot_task import RobotTask, RobotTaskConfig
 
 OUTCOMES = ("none", "goal", "possession_lost", "stuck", "own_goal")
-SHAPING_TERMS = ("ball_progress", "ball_proximity", "possession", "collision_penalty", "boundary_penalty")
+SHAPING_TERMS = ("ball_progress", "ball_proximity", "possession", "collision_penalty", "boundary_penalty", "progress_refund")
 """Optional named shaping rewards (off by default, each logged as `reward/<name>`):
 ball_progress: metres the ball moved towards the target goal this decision;
 ball_proximity: metres the nearest attacker closed on the ball this decision;
 possession: 1 while an attacker touches the ball at the end of the decision;
 collision_penalty: minus the fraction of this decision's control steps in which an attacker failed
 the Robotarium's collision check (offset centres within 0.135 m of any robot's);
-boundary_penalty: the same for the boundary check (an attacker's centre outside the arena).
+boundary_penalty: the same for the boundary check (an attacker's centre outside the arena);
+progress_refund: at an episode's end without a goal (possession lost, ball stuck, own goal or the
+time limit), minus the metres the ball moved towards the target goal over the whole episode. At
+ball_progress's scale it makes that term a loan repaid unless the attackers score: the episode's
+ball_progress return then nets to 0 on every end but a goal (shaping by a potential that is 0 at
+the end, Ng et al. 1999), so pushing the ball up to the keeper and losing it there earns nothing.
 The penalties read the poses after each control step, the Robotarium's checks the poses before it:
 the same sequence of poses, one step apart."""
 
@@ -138,6 +143,8 @@ class SoccerRule:
     """[] int32 control steps of the episode with an attacker in collision."""
     boundary_steps: jax.Array
     """[] int32 control steps of the episode with an attacker out of bounds."""
+    ball_start_x: jax.Array
+    """[] float, m: the ball's x at the episode's start."""
 
 
 class Soccer(RobotTask):
@@ -215,6 +222,7 @@ class Soccer(RobotTask):
             nearest_dist=jnp.min(jnp.linalg.norm(att[:, :2] - ball, axis=1)),
             collision_steps=jnp.zeros((), jnp.int32),
             boundary_steps=jnp.zeros((), jnp.int32),
+            ball_start_x=jnp.asarray(ball[0], jnp.float32),
         )
 
     def agent_alive(self, rule):
@@ -295,22 +303,24 @@ class Soccer(RobotTask):
             nearest_dist=nearest,
             collision_steps=rule.collision_steps + collide.astype(jnp.int32),
             boundary_steps=rule.boundary_steps + out.astype(jnp.int32),
+            ball_start_x=rule.ball_start_x,
         )
         return new, outcome > 0, goal
 
-    def _shaping(self, before: SoccerRule, after: SoccerRule):
+    def _shaping(self, before: SoccerRule, after: SoccerRule, ended_without_goal):
         terms = {
             "ball_progress": after.ball_hist[0, 0] - before.ball_hist[0, 0],
             "ball_proximity": before.nearest_dist - after.nearest_dist,
             "possession": after.attacker_touch.astype(jnp.float32),
             "collision_penalty": -(after.collision_steps - before.collision_steps).astype(jnp.float32) / self.decision_every,
             "boundary_penalty": -(after.boundary_steps - before.boundary_steps).astype(jnp.float32) / self.decision_every,
+            "progress_refund": -jnp.where(ended_without_goal, after.ball_hist[0, 0] - after.ball_start_x, 0.0),
         }
         return {name: scale * terms[name] for name, scale in self.cfg.shaping}
 
-    def reward(self, before, after, terminated, success):
+    def reward(self, before, after, terminated, truncated, success):
         r = success.astype(jnp.float32)
-        for v in self._shaping(before, after).values():
+        for v in self._shaping(before, after, (terminated | truncated) & ~success).values():
             r = r + v
         return jnp.full(self.n_agents, r)
 
@@ -322,7 +332,7 @@ class Soccer(RobotTask):
             "timeout": truncated.astype(jnp.float32),
             "ball_touched": after.touched.astype(jnp.float32),
         }
-        for name, v in self._shaping(before, after).items():
+        for name, v in self._shaping(before, after, (terminated | truncated) & ~success).items():
             out[f"reward/{name}"] = m[f"reward/{name}"] + v
         return out
 

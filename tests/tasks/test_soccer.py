@@ -221,3 +221,29 @@ def test_scripted_striker_dribbles_into_an_empty_goal_from_off_the_line():
     assert bool(s.terminated) and soccer.OUTCOMES[int(s.task.rule.outcome)] == "goal"
     first_goal = int(np.argmax(np.asarray(outcomes) == 1))
     assert 40 < first_goal < 150  # not faster than the robot can drive
+
+
+def test_progress_refund_repays_ball_progress_at_every_end_but_a_goal():
+    shaping = (("ball_progress", 1.0), ("progress_refund", 1.0))
+    env = magic_mj.make("soccer-3v2", max_steps=4, shaping=shaping)
+    step = jax.jit(env.step)
+    # Attacker 1 drives straight through the ball: it moves towards the goal, then time runs out.
+    poses, _ = world()
+    s = env.place(KEY, poses, ball=(-1.0 + R + env.cfg.params.ball_radius + 0.003, 0.0))
+    drive = zeros(env).at[1].set(robot.MAX_WHEEL_SPEED)
+    rewards = []
+    for _ in range(4):
+        assert not bool(s.truncated)
+        s = step(s, drive)
+        rewards.append(float(s.reward[1]))
+    assert bool(s.truncated) and float(s.metrics["success"]) == 0.0
+    progress = float(s.metrics["reward/ball_progress"])
+    assert progress > 0.02  # the ball was pushed forward ...
+    assert all(r > 0 for r in rewards[:3]) and rewards[3] < 0  # ... paid as it went, repaid at the end
+    assert float(s.metrics["reward/progress_refund"]) == pytest.approx(-progress, abs=1e-5)
+    assert sum(rewards) == pytest.approx(0.0, abs=1e-5)
+    # A goal keeps what the ball's progress earned: no refund.
+    past_line = env.cfg.field_half_length + env.cfg.params.ball_radius + 0.02
+    s = step(env.place(KEY, poses, ball=(past_line, 0.2)), zeros(env))
+    assert bool(s.terminated) and float(s.metrics["success"]) == 1.0
+    assert float(s.metrics["reward/progress_refund"]) == 0.0
