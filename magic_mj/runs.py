@@ -389,17 +389,19 @@ def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: i
     return dest
 
 
-def pretrained_names() -> list[str]:
-    """The policies shipped in magic_mj/pretrained."""
+def _pretrained_root() -> pathlib.Path:
     from importlib import resources
 
-    root = pathlib.Path(str(resources.files("magic_mj").joinpath("pretrained")))
-    return sorted(p.name for p in root.iterdir() if (p / "params.msgpack").is_file())
+    return pathlib.Path(str(resources.files("magic_mj").joinpath("pretrained")))
+
+
+def pretrained_names() -> list[str]:
+    """The policies shipped in magic_mj/pretrained."""
+    return sorted(p.name for p in _pretrained_root().iterdir() if (p / "params.msgpack").is_file())
 
 
 def pretrained_dir(name: str = "soccer-3v2-magic") -> pathlib.Path:
-    from importlib import resources
-
-    if name not in pretrained_names():
+    path = _pretrained_root() / name
+    if not (path / "params.msgpack").is_file():
         raise ValueError(f"no shipped policy {name!r}; choose from {pretrained_names()}")
-    return pathlib.Path(str(resources.files("magic_mj").joinpath("pretrained", name)))
+    return path

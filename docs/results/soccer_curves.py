@@ -2,9 +2,10 @@
 
     python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR [[LABEL=]RUN_DIR ...]
 
-Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder name). Both panels show the training episodes
-that ended in each update, as a running mean over 10 logged updates; the feasible-step rate is
-1 - feas/any_steps / control_steps (control steps passing all three Robotarium checks).
+Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder
+name). Both panels show the training episodes that ended in each update, as a running mean over
+10 logged updates; the feasible-step rate is 1 - feas/any_steps / control_steps (control steps
+passing all three Robotarium checks).
 """
 
 import csv

@@ -307,7 +307,8 @@ class Soccer(RobotTask):
         )
         return new, outcome > 0, goal
 
-    def _shaping(self, before: SoccerRule, after: SoccerRule, ended_without_goal):
+    def _shaping(self, before: SoccerRule, after: SoccerRule, terminated, truncated, success):
+        ended_without_goal = (terminated | truncated) & ~success
         terms = {
             "ball_progress": after.ball_hist[0, 0] - before.ball_hist[0, 0],
             "ball_proximity": before.nearest_dist - after.nearest_dist,
@@ -320,7 +321,7 @@ class Soccer(RobotTask):
 
     def reward(self, before, after, terminated, truncated, success):
         r = success.astype(jnp.float32)
-        for v in self._shaping(before, after, (terminated | truncated) & ~success).values():
+        for v in self._shaping(before, after, terminated, truncated, success).values():
             r = r + v
         return jnp.full(self.n_agents, r)
 
@@ -332,7 +333,7 @@ class Soccer(RobotTask):
             "timeout": truncated.astype(jnp.float32),
             "ball_touched": after.touched.astype(jnp.float32),
         }
-        for name, v in self._shaping(before, after, (terminated | truncated) & ~success).items():
+        for name, v in self._shaping(before, after, terminated, truncated, success).items():
             out[f"reward/{name}"] = m[f"reward/{name}"] + v
         return out
 
