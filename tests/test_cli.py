@@ -138,12 +138,17 @@ def test_demo_renders_the_shipped_policy(tmp_path, capsys):
 
 
 def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
-    """magic_mj/pretrained/soccer-3v2-magic-cbf: the shipped policy fine-tuned under the barrier
-    certificate; it must act in an env that applies it (its recipe's safety_filter)."""
+    """magic_mj/pretrained/soccer-3v2-magic-cbf: MAGIC kickstarted for 1M env steps, then fine-tuned
+    for 1M under the barrier certificate; it must act in an env that applies it (its recipe's
+    safety_filter), and the kickstarted policy it started from is committed where its recipe says."""
     from magic_mj import runs
 
     loaded = runs.load_run(runs.pretrained_dir("soccer-3v2-magic-cbf"))
-    assert loaded.env.cfg.safety_filter == "cbf" and loaded.recipe.init_from == "magic_mj/pretrained/soccer-3v2-magic"
+    assert loaded.env.cfg.safety_filter == "cbf"
+    assert loaded.recipe.init_from == "docs/results/soccer-2m/ks-magic-s0/policy"
+    start = runs.read_run_recipe(loaded.recipe.init_from)
+    kick = runs.load_recipe("train/soccer-3v2-magic-ppo-kickstart-1m.toml")
+    assert start == kick and start.train.total_steps + loaded.recipe.train.total_steps == 2_000_000
     shipped = runs.load_run(runs.pretrained_dir())
     assert loaded.env.cfg.safety_filter != shipped.env.cfg.safety_filter
     assert runs.read_run_recipe(runs.pretrained_dir()).method == loaded.recipe.method == "magic"
@@ -162,9 +167,10 @@ def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
     assert recipe.method == method and env.cfg.safety_filter == "cbf"
     assert dict(env.cfg.shaping)["progress_refund"] == dict(env.cfg.shaping)["ball_progress"] == 3.0
     assert (recipe.train.learner, recipe.train.teacher_coef, recipe.train.num_envs) == ("ppo", 0.0, 64)
-    if method == "magic":
+    if method == "magic":  # the shipped policy ran it for the second 1M of its 2M env steps
         shipped = runs.read_run_recipe(runs.pretrained_dir("soccer-3v2-magic-cbf"))
-        assert dataclasses.replace(shipped, init_from=None, train=dataclasses.replace(shipped.train, seed=0)) == recipe
+        ran = dataclasses.replace(shipped.train, seed=0, total_steps=2_000_000)
+        assert dataclasses.replace(shipped, init_from=None, train=ran) == recipe
 
 
 def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):

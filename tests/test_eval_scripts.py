@@ -68,3 +68,11 @@ def test_soccer_curves_plots_labelled_runs_and_refuses_a_shared_label(tmp_path):
     assert feasible[-1] == pytest.approx(1 - 0.5 / 512, abs=1e-3)  # 1 failing step in every other update
     p = plot(str(tmp_path / "a" / "run"), str(tmp_path / "b" / "run"))  # both folders are named "run"
     assert p.returncode == 1 and "share a label" in p.stderr
+    # a run in two phases (b fine-tuned from a): b's env steps continue from a's last
+    steps, success, _, starts = soccer_curves.chained([tmp_path / "a" / "run", tmp_path / "b" / "run"])
+    assert starts == [pytest.approx(12 * 2.048)] and steps[12] == pytest.approx(13 * 2.048)
+    assert success[11] == pytest.approx(0.1) and success[-1] == pytest.approx(0.5)
+    p = plot(f"two-phase={tmp_path / 'a' / 'run'}+{tmp_path / 'b' / 'run'}")
+    assert p.returncode == 0, p.stderr[-2000:]
+    p = plot(f"x={tmp_path / 'a' / 'run'}+{tmp_path / 'nope'}")
+    assert p.returncode == 1 and "no metrics.csv" in p.stderr

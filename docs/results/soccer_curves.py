@@ -1,9 +1,10 @@
 """Learning curves of soccer runs: success and feasible-step rate against env steps.
 
-    python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR [[LABEL=]RUN_DIR ...]
+    python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR[+RUN_DIR...] [...]
 
 Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder
-name). Both panels show the training episodes that ended in each update, as a running mean over
+name). RUN1+RUN2 draws a run in phases, RUN2 fine-tuned from RUN1 (`train --init-from`): RUN2's
+env steps continue from RUN1's last, and a dotted line marks where the phase changes. Both panels show the training episodes that ended in each update, as a running mean over
 10 logged updates; the feasible-step rate is 1 - feas/any_steps / control_steps (control steps
 passing all three Robotarium checks).
 """
@@ -47,22 +48,40 @@ def curves(run: pathlib.Path) -> tuple[list[float], list[float], list[float]]:
     return steps, running_mean(success), running_mean(feasible)
 
 
+def chained(phases: list[pathlib.Path]) -> tuple[list[float], list[float], list[float], list[float]]:
+    """curves() of runs one after the other, each phase's env steps offset by the phases before it;
+    -> env steps, success, feasible, and the env steps (thousands) where each later phase starts."""
+    steps, success, feasible, starts = [], [], [], []
+    for run in phases:
+        offset = steps[-1] if steps else 0.0
+        if steps:
+            starts.append(offset)
+        s, su, fe = curves(run)
+        steps += [offset + x for x in s]
+        success += su
+        feasible += fe
+    return steps, success, feasible, starts
+
+
 def main() -> None:
     if len(sys.argv) < 3:
         sys.exit(__doc__)
     out = pathlib.Path(sys.argv[1])
     labelled = [a.split("=", 1) if "=" in a else [pathlib.Path(a).name, a] for a in sys.argv[2:]]
-    runs = {label: pathlib.Path(path) for label, path in labelled}
+    runs = {label: [pathlib.Path(p) for p in path.split("+")] for label, path in labelled}
     if len(runs) < len(labelled):
         sys.exit("two runs share a label: give each LABEL=RUN_DIR")
-    missing = [str(r) for r in runs.values() if not (r / "metrics.csv").is_file()]
+    missing = [str(r) for phases in runs.values() for r in phases if not (r / "metrics.csv").is_file()]
     if missing:
         sys.exit(f"no metrics.csv in {', '.join(missing)}: not a training run (yet)")
     fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(10, 3.6))
-    for label, run in runs.items():
-        steps, success, feasible = curves(run)
-        ax_s.plot(steps, success, label=label)
-        ax_f.plot(steps, feasible, label=label)
+    for label, phases in runs.items():
+        steps, success, feasible, starts = chained(phases)
+        (line,) = ax_s.plot(steps, success, label=label)
+        ax_f.plot(steps, feasible, label=label, color=line.get_color())
+        for x in starts:
+            for ax in (ax_s, ax_f):
+                ax.axvline(x, color=line.get_color(), linestyle=":", linewidth=0.8)
     ax_s.set(xlabel="env steps (thousands)", ylabel="success (training episodes)")
     ax_f.set(xlabel="env steps (thousands)", ylabel="feasible control steps")
     ax_s.legend(fontsize=7)

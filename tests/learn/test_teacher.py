@@ -97,3 +97,27 @@ def test_soccer_teacher_recipes_load_with_the_teacher_on(method):
     assert (cfg.learner, cfg.teacher_coef, cfg.teacher_steps) == ("ppo", 1.0, 1_000_000)
     env = runs.build_env(recipe)
     assert env.has_scripted_action and env.action_spec.kind == "discrete"
+
+
+@pytest.mark.parametrize("method", ["magic", "nocomm"])
+def test_soccer_2m_recipe_is_1m_kickstart_then_1m_under_the_certificate(method):
+    """The 2M-env-step recipe of issue 20: train/soccer-3v2-*-ppo-kickstart-1m.toml is the teacher
+    recipe at 64 envs, lr 1e-3, a constant teacher, stopped at 1M env steps; its fine-tuning phase is
+    the *-cbf-refund recipe, the same task and policy but for the certificate and progress_refund."""
+    import dataclasses
+
+    from magic_mj import runs
+
+    kick = runs.load_recipe(f"train/soccer-3v2-{method}-ppo-kickstart-1m.toml")
+    teacher = runs.load_recipe(f"train/soccer-3v2-{method}-ppo-teacher.toml")
+    overrides = dict(num_envs=64, total_steps=1_000_000, lr=1e-3, teacher_steps=0)
+    assert kick == dataclasses.replace(teacher, train=dataclasses.replace(teacher.train, **overrides))
+    ft = runs.load_recipe(f"train/soccer-3v2-{method}-ppo-cbf-refund.toml")
+    ft_task, kick_task = dict(ft.task_overrides), dict(kick.task_overrides)
+    assert ft_task.pop("safety_filter") == "cbf" and "safety_filter" not in kick_task
+    ft_shaping, kick_shaping = ft_task.pop("shaping"), kick_task.pop("shaping")
+    assert ft_task == kick_task
+    assert [tuple(t) for t in ft_shaping if t[0] != "progress_refund"] == [tuple(t) for t in kick_shaping]
+    same = ("task", "method", "policy_preset")
+    assert [getattr(ft, k) for k in same] == [getattr(kick, k) for k in same]
+    assert (ft.train.num_envs, ft.train.lr, ft.train.teacher_coef) == (64, 1e-3, 0.0)
