@@ -5,8 +5,9 @@
 Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder
 name). RUN1+RUN2 draws a run in phases, RUN2 fine-tuned from RUN1 (`train --init-from`): RUN2's
 env steps continue from RUN1's last, and a dotted line marks where the phase changes. Both panels
-show the training episodes that ended in each update, as a running mean over 10 logged updates; the feasible-step rate is 1 - feas/any_steps / control_steps (control steps
-passing all three Robotarium checks).
+show the training episodes that ended in each update, as a running mean over 10 logged updates;
+the feasible-step rate is 1 - feas/any_steps / control_steps (control steps passing all three
+Robotarium checks).
 """
 
 import csv
