@@ -74,5 +74,14 @@ def test_soccer_curves_plots_labelled_runs_and_refuses_a_shared_label(tmp_path):
     assert success[11] == pytest.approx(0.1) and success[-1] == pytest.approx(0.5)
     p = plot(f"two-phase={tmp_path / 'a' / 'run'}+{tmp_path / 'b' / 'run'}")
     assert p.returncode == 0, p.stderr[-2000:]
+    # long runs are committed with their metrics gzipped: the same curves
+    import gzip
+
+    csv_b = tmp_path / "b" / "run" / "metrics.csv"
+    before = soccer_curves.curves(csv_b.parent)
+    with gzip.open(csv_b.with_suffix(".csv.gz"), "wt") as f:
+        f.write(csv_b.read_text())
+    csv_b.unlink()
+    assert repr(soccer_curves.curves(csv_b.parent)) == repr(before) and len(before[0]) == 12  # nan != nan
     p = plot(f"x={tmp_path / 'a' / 'run'}+{tmp_path / 'nope'}")
     assert p.returncode == 1 and "no metrics.csv" in p.stderr

@@ -2,8 +2,8 @@
 
     python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR[+RUN_DIR...] [...]
 
-Each RUN_DIR is a `magic-mj train` run (its metrics.csv), labelled LABEL (default: its folder
-name). RUN1+RUN2 draws a run in phases, RUN2 fine-tuned from RUN1 (`train --init-from`): RUN2's
+Each RUN_DIR is a `magic-mj train` run (its metrics.csv, or metrics.csv.gz as long runs are
+committed), labelled LABEL (default: its folder name). RUN1+RUN2 draws a run in phases, RUN2 fine-tuned from RUN1 (`train --init-from`): RUN2's
 env steps continue from RUN1's last, and a dotted line marks where the phase changes. Both panels
 show the training episodes that ended in each update, as a running mean over 10 logged updates;
 the feasible-step rate is 1 - feas/any_steps / control_steps (control steps passing all three
@@ -11,6 +11,7 @@ Robotarium checks).
 """
 
 import csv
+import gzip
 import math
 import pathlib
 import sys
@@ -36,9 +37,15 @@ def running_mean(values: list[float], window: int = 10) -> list[float]:
     return out
 
 
+def metrics_file(run: pathlib.Path) -> pathlib.Path | None:
+    """RUN/metrics.csv, else RUN/metrics.csv.gz, else None."""
+    return next((f for f in (run / "metrics.csv", run / "metrics.csv.gz") if f.is_file()), None)
+
+
 def curves(run: pathlib.Path) -> tuple[list[float], list[float], list[float]]:
     """-> env steps (thousands), success, feasible-step rate, one entry per logged update."""
-    with open(run / "metrics.csv") as f:
+    path = metrics_file(run)
+    with (gzip.open if path.suffix == ".gz" else open)(path, "rt") as f:
         rows = list(csv.DictReader(f))
     steps = [num(r["env_steps"]) / 1e3 for r in rows]
     success = [num(r["success"]) for r in rows]
@@ -72,7 +79,7 @@ def main() -> None:
     runs = {label: [pathlib.Path(p) for p in path.split("+")] for label, path in labelled}
     if len(runs) < len(labelled):
         sys.exit("two runs share a label: give each LABEL=RUN_DIR")
-    missing = [str(r) for phases in runs.values() for r in phases if not (r / "metrics.csv").is_file()]
+    missing = [str(r) for phases in runs.values() for r in phases if metrics_file(r) is None]
     if missing:
         sys.exit(f"no metrics.csv in {', '.join(missing)}: not a training run (yet)")
     fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(10, 3.6))
