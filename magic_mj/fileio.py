@@ -7,13 +7,15 @@
   alone mislead, e.g. for root), and leave nothing behind.
 - `json_ready` / `dumps`: configs and results as JSON.
 - `read_metrics_csv`, `truncate_metrics_csv`, `fsync_path`: the training log `metrics.csv`; a
-  damaged row names the file and line, a resume keeps exactly the rows up to its checkpoint.
+  damaged row names the file and line, a resume keeps exactly the rows up to its checkpoint;
+  `read_metrics_csv` also reads a log committed gzipped (`metrics.csv.gz`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import gzip
 import io
 import json
 import os
@@ -151,13 +153,13 @@ class MetricsFileError(ValueError):
 
 
 def read_metrics_csv(path: str | os.PathLike, drop_torn_tail: bool = False) -> tuple[list[str], list[dict[str, float]]]:
-    """(columns, rows as floats) of a training log. A row that does not parse raises
-    MetricsFileError naming the file and line, unless it is the last row and `drop_torn_tail`
-    (what a crash in the middle of an append leaves)."""
+    """(columns, rows as floats) of a training log, or of one committed gzipped (a path ending in
+    .gz). A row that does not parse raises MetricsFileError naming the file and line, unless it is
+    the last row and `drop_torn_tail` (what a crash in the middle of an append leaves)."""
     path = pathlib.Path(path)
     if not path.is_file():
         return [], []
-    lines = path.read_text().splitlines()
+    lines = (gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()).splitlines()
     if not lines:
         return [], []
     columns = next(csv.reader([lines[0]]))

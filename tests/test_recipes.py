@@ -176,6 +176,20 @@ def test_a_torn_metrics_row_names_the_file(tmp_path):
         fileio.truncate_metrics_csv(path, 3)
 
 
+def test_a_gzipped_metrics_log_reads_as_the_log_and_names_a_damaged_row(tmp_path):
+    import gzip
+
+    log = "update,success\n1,0.5\n2,nan\n"
+    (tmp_path / "metrics.csv").write_text(log)
+    (tmp_path / "metrics.csv.gz").write_bytes(gzip.compress(log.encode()))
+    plain, packed = (fileio.read_metrics_csv(tmp_path / n) for n in ("metrics.csv", "metrics.csv.gz"))
+    assert packed[0] == plain[0] == ["update", "success"] and packed[1][0] == plain[1][0] == {"update": 1.0, "success": 0.5}
+    assert len(packed[1]) == 2 and packed[1][1]["success"] != packed[1][1]["success"]  # nan
+    (tmp_path / "metrics.csv.gz").write_bytes(gzip.compress((log + "3,x\n").encode()))
+    with pytest.raises(fileio.MetricsFileError, match=r"metrics.csv.gz: line 4"):
+        fileio.read_metrics_csv(tmp_path / "metrics.csv.gz")
+
+
 def test_override_helper_routes_flat_keys_and_types_values():
     from magic_mj.tasks.soccer import SoccerConfig
 

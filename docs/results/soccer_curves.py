@@ -3,15 +3,13 @@
     python docs/results/soccer_curves.py OUT.png [LABEL=]RUN_DIR[+RUN_DIR...] [...]
 
 Each RUN_DIR is a `magic-mj train` run (its metrics.csv, or metrics.csv.gz as long runs are
-committed), labelled LABEL (default: its folder name). RUN1+RUN2 draws a run in phases, RUN2 fine-tuned from RUN1 (`train --init-from`): RUN2's
-env steps continue from RUN1's last, and a dotted line marks where the phase changes. Both panels
-show the training episodes that ended in each update, as a running mean over 10 logged updates;
-the feasible-step rate is 1 - feas/any_steps / control_steps (control steps passing all three
-Robotarium checks).
+committed), labelled LABEL (default: its folder name). RUN1+RUN2 draws a run in phases, RUN2
+fine-tuned from RUN1 (`train --init-from`): RUN2's env steps continue from RUN1's last, and a
+dotted line marks where the phase changes. Both panels show the training episodes that ended in
+each update, as a running mean over 10 logged updates; the feasible-step rate is 1 -
+feas/any_steps / control_steps (control steps passing all three Robotarium checks).
 """
 
-import csv
-import gzip
 import math
 import pathlib
 import sys
@@ -21,12 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-
-def num(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
+from magic_mj import fileio  # noqa: E402
 
 
 def running_mean(values: list[float], window: int = 10) -> list[float]:
@@ -44,15 +37,13 @@ def metrics_file(run: pathlib.Path) -> pathlib.Path | None:
 
 def curves(run: pathlib.Path) -> tuple[list[float], list[float], list[float]]:
     """-> env steps (thousands), success, feasible-step rate, one entry per logged update."""
-    path = metrics_file(run)
-    with (gzip.open if path.suffix == ".gz" else open)(path, "rt") as f:
-        rows = list(csv.DictReader(f))
-    steps = [num(r["env_steps"]) / 1e3 for r in rows]
-    success = [num(r["success"]) for r in rows]
+    _, rows = fileio.read_metrics_csv(metrics_file(run) or run / "metrics.csv")
+    steps = [r["env_steps"] / 1e3 for r in rows]
+    success = [r["success"] for r in rows]
     feasible = []
     for r in rows:
-        c = num(r["control_steps"])
-        feasible.append(1 - num(r["feas/any_steps"]) / c if c > 0 else math.nan)
+        c = r["control_steps"]
+        feasible.append(1 - r["feas/any_steps"] / c if c > 0 else math.nan)
     return steps, running_mean(success), running_mean(feasible)
 
 
@@ -81,7 +72,7 @@ def main() -> None:
         sys.exit("two runs share a label: give each LABEL=RUN_DIR")
     missing = [str(r) for phases in runs.values() for r in phases if metrics_file(r) is None]
     if missing:
-        sys.exit(f"no metrics.csv in {', '.join(missing)}: not a training run (yet)")
+        sys.exit(f"no metrics.csv (or metrics.csv.gz) in {', '.join(missing)}: not a training run (yet)")
     fig, (ax_s, ax_f) = plt.subplots(1, 2, figsize=(10, 3.6))
     for label, phases in runs.items():
         steps, success, feasible, starts = chained(phases)
