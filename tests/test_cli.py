@@ -139,16 +139,23 @@ def test_demo_renders_the_shipped_policy(tmp_path, capsys):
 
 def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
     """magic_mj/pretrained/soccer-3v2-magic-cbf: MAGIC kickstarted for 1M env steps, then fine-tuned
-    for 1M under the barrier certificate; it must act in an env that applies it (its recipe's
-    safety_filter), and the kickstarted policy it started from is committed where its recipe says."""
+    under the barrier certificate in a run of 9M (10M in all), the checkpoint select-checkpoint
+    picked on validation episodes (8.03M of those 9M); it must act in an env that applies the
+    certificate (its recipe's safety_filter), the kickstarted policy it started from is committed
+    where its recipe says, and its selection.json names the checkpoint it is."""
+    import dataclasses
+
     from magic_mj import runs
 
     loaded = runs.load_run(runs.pretrained_dir("soccer-3v2-magic-cbf"))
     assert loaded.env.cfg.safety_filter == "cbf"
-    assert loaded.recipe.init_from == "docs/results/soccer-2m/ks-magic-s0/policy"
+    assert loaded.recipe.init_from == "docs/results/soccer-2m/ks-magic-s1/policy"
     start = runs.read_run_recipe(loaded.recipe.init_from)
     kick = runs.load_recipe("train/soccer-3v2-magic-ppo-kickstart-1m.toml")
-    assert start == kick and start.train.total_steps + loaded.recipe.train.total_steps == 2_000_000
+    assert start == dataclasses.replace(kick, train=dataclasses.replace(kick.train, seed=1))
+    assert start.train.total_steps + loaded.recipe.train.total_steps == 10_000_000
+    picked = json.loads((runs.pretrained_dir("soccer-3v2-magic-cbf") / "selection.json").read_text())["selected"]
+    assert picked["env_steps"] <= loaded.recipe.train.total_steps and picked["feasible"] == 1.0
     shipped = runs.load_run(runs.pretrained_dir())
     assert loaded.env.cfg.safety_filter != shipped.env.cfg.safety_filter
     assert runs.read_run_recipe(runs.pretrained_dir()).method == loaded.recipe.method == "magic"
@@ -157,7 +164,8 @@ def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
 @pytest.mark.parametrize("method", ["magic", "nocomm"])
 def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
     """train/soccer-3v2-*-ppo-cbf-refund.toml: the certificate on and the progress reward repaid;
-    the shipped barrier policy's recipe is the MAGIC one's, with the shipped policy as its start."""
+    the shipped barrier policy's recipe is the MAGIC one's (seed 1, 9M env steps, a checkpoint
+    every 40 updates), with a kickstarted policy as its start."""
     import dataclasses
 
     from magic_mj import runs
@@ -167,9 +175,9 @@ def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
     assert recipe.method == method and env.cfg.safety_filter == "cbf"
     assert dict(env.cfg.shaping)["progress_refund"] == dict(env.cfg.shaping)["ball_progress"] == 3.0
     assert (recipe.train.learner, recipe.train.teacher_coef, recipe.train.num_envs) == ("ppo", 0.0, 64)
-    if method == "magic":  # the shipped policy ran it for the second 1M of its 2M env steps
+    if method == "magic":  # the shipped policy ran it for 9M of its 10M env steps
         shipped = runs.read_run_recipe(runs.pretrained_dir("soccer-3v2-magic-cbf"))
-        ran = dataclasses.replace(shipped.train, seed=0, total_steps=2_000_000)
+        ran = dataclasses.replace(shipped.train, seed=0, total_steps=2_000_000, checkpoint_every=20)
         assert dataclasses.replace(shipped, init_from=None, train=ran) == recipe
 
 

@@ -25,7 +25,8 @@ import numpy as np
 
 
 def sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-x))
+    # the tanh form: no overflow in exp(-x) for very negative x (1 / (1 + exp(-x)) warns there)
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
 def elu(x):

@@ -97,6 +97,16 @@ def test_greedy_actions_follow_the_distribution():
     np.testing.assert_allclose(a, [[0.0, 15.0]])
 
 
+def test_sigmoid_matches_jax_and_does_not_overflow_on_large_gates():
+    """MAGIC's gates see pre-activations far below -88 (float32 exp(-x) overflows there): the exported
+    forward pass must give 0 and 1 at the ends without a RuntimeWarning, and jax's values elsewhere."""
+    x = np.array([-1e4, -200.0, -30.0, -1.5, 0.0, 0.7, 40.0, 1e4], np.float32)
+    with np.errstate(all="raise"):
+        got = numpy_policy.sigmoid(x)
+    np.testing.assert_allclose(got, np.asarray(jax.nn.sigmoid(jnp.asarray(x))), rtol=1e-6, atol=1e-7)
+    assert got[0] == 0.0 and got[-1] == 1.0
+
+
 def test_unknown_method_and_missing_weights_are_named():
     with pytest.raises(ValueError, match="unsupported policy method 'qmix'"):
         numpy_policy.NumpyPolicy("qmix", {"hid_size": 4}, {"kind": "discrete", "n_actions": 2, "n_heads": 1}, {})
