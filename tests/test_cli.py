@@ -3,10 +3,13 @@ cases run `main` in this process (tests/cli_util.py); the fresh-process tests ru
 
 import json
 import os
+import pathlib
 
 import pytest
 
 from tests.cli_util import cli, main_in_process
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_top_level_help_in_a_fresh_process():
@@ -138,23 +141,27 @@ def test_demo_renders_the_shipped_policy(tmp_path, capsys):
 
 
 def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
-    """magic_mj/pretrained/soccer-3v2-magic-cbf: MAGIC kickstarted for 1M env steps, then fine-tuned
-    under the barrier certificate in a run of 9M (10M in all), the checkpoint select-checkpoint
-    picked on validation episodes (8.03M of those 9M); it must act in an env that applies the
-    certificate (its recipe's safety_filter), the kickstarted policy it started from is committed
-    where its recipe says, and its selection.json names the checkpoint it is."""
+    """magic_mj/pretrained/soccer-3v2-magic-cbf: MAGIC kickstarted for 1M env steps, fine-tuned under
+    the barrier certificate at lr 1e-3 to 7.76M, then at lr 3e-4 to 10.00M in all; it must act in an
+    env that applies the certificate (its recipe's safety_filter), each policy it started from is
+    committed where its recipe says, the three phases add up to 10M env steps, and its
+    selection.json names the checkpoint it is."""
     import dataclasses
 
     from magic_mj import runs
 
-    loaded = runs.load_run(runs.pretrained_dir("soccer-3v2-magic-cbf"))
+    shipped_dir = runs.pretrained_dir("soccer-3v2-magic-cbf")
+    loaded = runs.load_run(shipped_dir)
     assert loaded.env.cfg.safety_filter == "cbf"
-    assert loaded.recipe.init_from == "docs/results/soccer-2m/ks-magic-s1/policy"
+    assert loaded.recipe.init_from == "docs/results/soccer-10m/at776-s1/policy"
     start = runs.read_run_recipe(loaded.recipe.init_from)
+    assert start.init_from == "docs/results/soccer-2m/ks-magic-s1/policy"
     kick = runs.load_recipe("train/soccer-3v2-magic-ppo-kickstart-1m.toml")
-    assert start == dataclasses.replace(kick, train=dataclasses.replace(kick.train, seed=1))
-    assert start.train.total_steps + loaded.recipe.train.total_steps == 10_000_000
-    picked = json.loads((runs.pretrained_dir("soccer-3v2-magic-cbf") / "selection.json").read_text())["selected"]
+    assert runs.read_run_recipe(start.init_from) == dataclasses.replace(kick, train=dataclasses.replace(kick.train, seed=1))
+    phases = (start.init_from, loaded.recipe.init_from, shipped_dir)
+    steps = [json.loads((ROOT / p / "summary.json").read_text())["env_steps"] for p in phases]
+    assert steps[-1] == loaded.recipe.train.total_steps and abs(sum(steps) - 10_000_000) < 10_000
+    picked = json.loads((shipped_dir / "selection.json").read_text())["selected"]
     assert picked["env_steps"] <= loaded.recipe.train.total_steps and picked["feasible"] == 1.0
     shipped = runs.load_run(runs.pretrained_dir())
     assert loaded.env.cfg.safety_filter != shipped.env.cfg.safety_filter
@@ -163,9 +170,10 @@ def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
 
 @pytest.mark.parametrize("method", ["magic", "nocomm"])
 def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
-    """train/soccer-3v2-*-ppo-cbf-refund.toml: the certificate on and the progress reward repaid;
-    the shipped barrier policy's recipe is the MAGIC one's (seed 1, 9M env steps, a checkpoint
-    every 40 updates), with a kickstarted policy as its start."""
+    """train/soccer-3v2-*-ppo-cbf-refund.toml: the certificate on and the progress reward repaid.
+    The shipped barrier policy ran the MAGIC one twice: at its lr (seed 1, a checkpoint every 40
+    updates, to 7.76M), then from there as train/soccer-3v2-magic-ppo-cbf-refund-lr3e4.toml, which
+    is the shipped policy's recipe exactly and differs from the first only in lr, length and start."""
     import dataclasses
 
     from magic_mj import runs
@@ -175,10 +183,30 @@ def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
     assert recipe.method == method and env.cfg.safety_filter == "cbf"
     assert dict(env.cfg.shaping)["progress_refund"] == dict(env.cfg.shaping)["ball_progress"] == 3.0
     assert (recipe.train.learner, recipe.train.teacher_coef, recipe.train.num_envs) == ("ppo", 0.0, 64)
-    if method == "magic":  # the shipped policy ran it for 9M of its 10M env steps
+    if method == "magic":
         shipped = runs.read_run_recipe(runs.pretrained_dir("soccer-3v2-magic-cbf"))
-        ran = dataclasses.replace(shipped.train, seed=0, total_steps=2_000_000, checkpoint_every=20)
-        assert dataclasses.replace(shipped, init_from=None, train=ran) == recipe
+        assert runs.load_recipe("train/soccer-3v2-magic-ppo-cbf-refund-lr3e4.toml") == shipped
+        assert (recipe.train.lr, shipped.train.lr) == (1e-3, 3e-4)
+        start = runs.read_run_recipe(shipped.init_from)
+        for ran, total in ((start, 9_000_000), (shipped, 2_242_560)):
+            assert (ran.train.seed, ran.train.checkpoint_every, ran.train.total_steps) == (1, 40, total)
+            train = dataclasses.replace(ran.train, seed=0, total_steps=2_000_000, checkpoint_every=20, lr=1e-3)
+            assert dataclasses.replace(ran, init_from=None, train=train) == recipe
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "train").glob("*.toml")), ids=lambda p: p.name)
+def test_every_committed_recipe_loads_and_its_start_is_committed(path):
+    """A recipe in train/ that no longer parses (a renamed field, a wrong type) or starts from a
+    committed policy that is not there would fail only when a user runs it."""
+    from magic_mj import runs
+    from magic_mj.learn import multitask
+
+    multi = path.name.startswith(("mt-", "meta-"))  # train-multitask's recipes (learn/multitask.py)
+    recipe = multitask.load_multitask_recipe(path) if multi else runs.load_recipe(path)
+    assert recipe.method and (multi or recipe.task)
+    start = getattr(recipe, "init_from", None)
+    if start is not None and not start.startswith("runs/"):  # runs/: another recipe's run, made first
+        assert (ROOT / start / "params.msgpack").is_file(), start
 
 
 def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):
