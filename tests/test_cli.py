@@ -3,13 +3,10 @@ cases run `main` in this process (tests/cli_util.py); the fresh-process tests ru
 
 import json
 import os
-import pathlib
 
 import pytest
 
-from tests.cli_util import cli, main_in_process
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+from tests.cli_util import ROOT, cli, main_in_process
 
 
 def test_top_level_help_in_a_fresh_process():
@@ -204,7 +201,7 @@ def test_every_committed_recipe_loads_and_its_start_is_committed(path):
     multi = path.name.startswith(("mt-", "meta-"))  # train-multitask's recipes (learn/multitask.py)
     recipe = multitask.load_multitask_recipe(path) if multi else runs.load_recipe(path)
     assert recipe.method and (multi or recipe.task)
-    start = getattr(recipe, "init_from", None)
+    start = recipe.init_from
     if start is not None and not start.startswith("runs/"):  # runs/: another recipe's run, made first
         assert (ROOT / start / "params.msgpack").is_file(), start
 
