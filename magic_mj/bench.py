@@ -84,15 +84,17 @@ def run(
     physics_only: bool = False,
     cpu_steps: int = 2000,
     seed: int = 0,
+    overrides: dict | None = None,
 ) -> BenchResult:
-    """Benchmark `steps` steps of `batch` environments; see the module docstring."""
+    """Benchmark `steps` steps of `batch` environments; see the module docstring. `overrides`:
+    task config fields (e.g. solver_iterations=4, safety_filter="cbf")."""
     if batch < 1 or steps < 1:
         raise ValueError(f"batch and steps must be >= 1, got batch={batch}, steps={steps}")
-    env = make(scene)
+    env = make(scene, **(overrides or {}))
     if env.scene is None:
         raise ValueError(f"bench measures robot scenes; {scene!r} has no physics")
     if env.config.fidelity != fidelity:
-        env = make(scene, fidelity=fidelity)
+        env = make(scene, **{**(overrides or {}), "fidelity": fidelity})
     keys = jax.random.split(jax.random.key(seed), batch)
     states = jax.jit(jax.vmap(env.reset))(keys)
     n_rob = env.n_robots

@@ -78,7 +78,11 @@ class Train:
     """With --resume: continue from this checkpoint update instead of the newest intact one (the
     newer ones are moved to superseded_checkpoints/)."""
     time_budget: float | None = None
-    """Stop (after a checkpoint) once training has run this many seconds."""
+    """Stop (after a checkpoint) once training has run this many seconds (a pipeline recipe: its
+    whole wall time, compiles and checkpoint selection included)."""
+    seeds: str | None = None
+    """Pipeline recipes (a TOML with [[phase]] tables): seeds trained side by side in one process,
+    comma-separated (e.g. 0,1,2); each gets RUN/seed<S>/."""
     init_from: str | None = None
     """Fine-tuning: start the new run from this run's (or exported policy's, e.g.
     magic_mj/pretrained/soccer-3v2-magic) parameters instead of the seed's; the optimiser starts
@@ -103,6 +107,12 @@ class Train:
 
 def cmd_train(a: Train) -> int:
     from magic_mj import rundir, runs
+    from magic_mj.learn import pipeline as pipeline_lib
+
+    if pipeline_lib.is_pipeline_file(a.config):
+        return _train_pipeline(a)
+    if a.seeds is not None:
+        raise UsageError("--seeds is for pipeline recipes (a --config with [[phase]] tables); use --seed")
 
     if a.distributed or a.coordinator is not None:
         from magic_mj.learn import distributed
@@ -126,6 +136,38 @@ def cmd_train(a: Train) -> int:
                       "env_sps": summary["env_sps"], "success": final.get("success"),
                       "steps_taken": final.get("steps_taken"), "return": final.get("return"),
                       "stopped_by": summary.get("stopped_by")}))  # fmt: skip
+    return 0
+
+
+def _train_pipeline(a: Train) -> int:
+    """`train --config PIPELINE.toml`: every phase in turn, the seeds side by side, then selection."""
+    from magic_mj import rundir
+    from magic_mj.learn import pipeline as pipeline_lib
+
+    refused = [flag for flag, v in (("--task", a.task), ("--algo", a.algo), ("--learner", a.learner), ("--seed", a.seed),
+                                    ("--init-from", a.init_from), ("--task-override", a.task_override),
+                                    ("--policy-override", a.policy_override), ("--resume-step", a.resume_step))
+               if v not in (None, ())]  # fmt: skip
+    if refused:
+        raise UsageError(f"{', '.join(refused)}: not for a pipeline recipe (set them in its [[phase]] tables)")
+    train = {k: v for k, v in (("num_envs", a.num_envs), ("total_steps", a.total_steps), ("rollout_len", a.rollout_len),
+                               ("lr", a.lr)) if v is not None}  # fmt: skip
+    train.update(rundir.parse_train_overrides(a.train_override))
+    seeds = None
+    if a.seeds is not None:
+        try:
+            seeds = [int(x) for x in a.seeds.split(",") if x.strip()]
+        except ValueError:
+            raise UsageError(f"--seeds takes comma-separated integers, got {a.seeds!r}") from None
+    pipe = pipeline_lib.load(a.config).with_overrides(seeds=seeds, time_budget=a.time_budget, train=train)
+    summary = pipeline_lib.run_pipeline(pipe, a.out, resume=a.resume, progress=a.progress,
+                                        report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr))  # fmt: skip
+    sel = summary["selection"]
+    print(json.dumps({"out": a.out, "wall_s": summary["wall_s"], "device": summary["device"],
+                      "phases": [{k: p[k] for k in ("name", "updates", "stopped_by", "ended_s", "train_success_last",
+                                                    "train_success_best")} for p in summary["phases"]],
+                      "selected": {s: {"candidate": v["selected"]["candidate"], "validation_success": v["selected"]["success"],
+                                       "best": summary["best"][s]} for s, v in sel.items()}}))  # fmt: skip
     return 0
 
 

@@ -67,6 +67,15 @@ planar 3 x 11 ms is the fewest that keeps robot-robot and robot-ball contacts sh
 at top speed) with no energy gain; wheeled needs 2.75 ms steps for its stiff wheel-floor
 contacts."""
 
+DEFAULT_SOLVER = {"planar": (2, 4), "wheeled": (4, 8)}
+"""(Newton iterations, line-search iterations) per physics step, chosen by measurement
+(docs/physics.md, "Solver iterations"). Planar (2, 4): MJX there matches C MuJoCo at (4, 8) on the
+whole state to the same digits as MJX at (4, 8), and 5,000 control steps of random commands stay
+under 1.5x top speed. At (1, 4), which also drops MJX's solver `while_loop` and doubled the GPU's
+physics throughput, that drive pushed a robot to 1.19 m/s (energy gain in a pinch), so one
+iteration is not the default. The wheeled scene's stiff tyre-floor friction needs (4, 8): at
+(1, 4) it diverges, at (2, 4) it misses C MuJoCo by 0.6 m."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
@@ -84,8 +93,10 @@ class SceneConfig:
     behind them reach the Robotarium boundary at x = +-1.6."""
     goal_width: float = 0.6
     """m, width of each goal mouth (soccer)."""
-    solver_iterations: int = 4
-    solver_ls_iterations: int = 8
+    solver_iterations: int | None = None
+    """Newton solver iterations per physics step; None takes DEFAULT_SOLVER[fidelity]."""
+    solver_ls_iterations: int | None = None
+    """Line-search iterations per solver iteration; None takes DEFAULT_SOLVER[fidelity]."""
     params: robot.PhysicalParams = robot.PhysicalParams()
 
     @property
@@ -95,6 +106,15 @@ class SceneConfig:
     @property
     def n_substeps(self) -> int:
         return self.substeps if self.substeps is not None else DEFAULT_SUBSTEPS[self.fidelity]
+
+    @property
+    def n_solver_iterations(self) -> tuple[int, int]:
+        """(solver iterations, line-search iterations) with the fidelity's defaults filled in."""
+        it, ls = DEFAULT_SOLVER[self.fidelity]
+        return (
+            self.solver_iterations if self.solver_iterations is not None else it,
+            self.solver_ls_iterations if self.solver_ls_iterations is not None else ls,
+        )
 
     def validate(self) -> None:
         if self.fidelity not in FIDELITIES:
@@ -107,6 +127,8 @@ class SceneConfig:
             raise ValueError(f"the Robotarium simulates at most 50 robots, got {self.n_robots}")
         if self.n_substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.n_substeps}")
+        if min(self.n_solver_iterations) < 1:
+            raise ValueError(f"solver iterations and line-search iterations must be >= 1, got {self.n_solver_iterations}")
         x_max = robot.ARENA_BOUNDS[1]
         if not 0.5 < self.field_half_length < x_max:
             raise ValueError(f"field_half_length must be in (0.5, {x_max}), got {self.field_half_length}")
@@ -346,8 +368,7 @@ def _set_options(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
-    opt.iterations = cfg.solver_iterations
-    opt.ls_iterations = cfg.solver_ls_iterations
+    opt.iterations, opt.ls_iterations = cfg.n_solver_iterations
     # Springs stay enabled (every stiffness is zero): MJX's passive.py zeroes ALL passive forces,
     # the ball's damping included, when mjDSBL_SPRING or mjDSBL_DAMPER is set, where C MuJoCo
     # drops only the springs; with the bit set the ball never slowed down under MJX.

@@ -196,14 +196,18 @@ def test_every_committed_recipe_loads_and_its_start_is_committed(path):
     """A recipe in train/ that no longer parses (a renamed field, a wrong type) or starts from a
     committed policy that is not there would fail only when a user runs it."""
     from magic_mj import runs
-    from magic_mj.learn import multitask
+    from magic_mj.learn import multitask, pipeline
 
     multi = path.name.startswith(("mt-", "meta-"))  # train-multitask's recipes (learn/multitask.py)
-    recipe = multitask.load_multitask_recipe(path) if multi else runs.load_recipe(path)
-    assert recipe.method and (multi or recipe.task)
-    start = recipe.init_from
-    if start is not None and not start.startswith("runs/"):  # runs/: another recipe's run, made first
-        assert (ROOT / start / "params.msgpack").is_file(), start
+    if pipeline.is_pipeline_file(path):  # phases of one command (learn/pipeline.py)
+        recipes = [phase.recipe for phase in pipeline.load(path).phases]
+    else:
+        recipes = [multitask.load_multitask_recipe(path) if multi else runs.load_recipe(path)]
+    for recipe in recipes:
+        assert recipe.method and (multi or recipe.task)
+        start = recipe.init_from
+        if start is not None and not start.startswith("runs/"):  # runs/: another recipe's run, made first
+            assert (ROOT / start / "params.msgpack").is_file(), start
 
 
 def test_train_prints_json_and_writes_the_recipe_it_ran(tmp_path, capsys):

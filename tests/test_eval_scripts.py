@@ -85,3 +85,35 @@ def test_soccer_curves_plots_labelled_runs_and_refuses_a_shared_label(tmp_path):
     assert repr(soccer_curves.curves(csv_b.parent)) == repr(before) and len(before[0]) == 12  # nan != nan
     p = plot(f"x={tmp_path / 'a' / 'run'}+{tmp_path / 'nope'}")
     assert p.returncode == 1 and "no metrics.csv" in p.stderr
+
+
+def test_gpu_profile_writes_each_row_and_fails_loudly(tmp_path, monkeypatch):
+    from eval import gpu_profile
+
+    calls = []
+
+    def fake(variant, batch):
+        calls.append((variant, batch))
+        if variant == "before":
+            raise RuntimeError("out of memory")
+        return {"ms_per_env_step": 1.0}
+
+    monkeypatch.setattr(gpu_profile, "STAGES", {**gpu_profile.STAGES, "rollout": fake})
+    out = tmp_path / "p.jsonl"
+    assert gpu_profile.main(["--out", str(out), "--only", "rollout", "--batch", "2"]) == 1
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(rows) == len(calls) == sum(stage == "rollout" for stage, _, _ in gpu_profile.PLAN)
+    assert all(r["batch"] == 2 and ("error" in r) == (r["variant"] == "before") for r in rows)
+    with pytest.raises(SystemExit):
+        gpu_profile.main(["--only", "nonsense"])
+
+
+def test_gpu_profile_physics_row_on_the_cpu(tmp_path, monkeypatch):
+    """One real row: the physics-only bench of the 'after' solver runs and reports a rate."""
+    from eval import gpu_profile
+
+    out = tmp_path / "p.jsonl"
+    monkeypatch.setattr(gpu_profile, "PLAN", [("physics", "after", 2)])
+    assert gpu_profile.main(["--out", str(out)]) == 0
+    row = json.loads(out.read_text())
+    assert row["stage"] == "physics" and row["control_steps_per_s"] > 0 and "error" not in row

@@ -26,7 +26,10 @@ class Rig:
     def __init__(self, fidelity):
         self.scene = scene.build(scene.SceneConfig(fidelity=fidelity))
         self.phys = Physics(self.scene)
-        self.cpu = CpuPhysics(self.scene)
+        # The C MuJoCo twin runs the full solver (4 Newton iterations, 8 line-search steps), so the
+        # MJX-vs-C tests also check that the training scene's `scene.DEFAULT_SOLVER` (planar: 1, 4)
+        # gives the physics of a converged solve.
+        self.cpu = CpuPhysics(scene.build(scene.SceneConfig(fidelity=fidelity, solver_iterations=4, solver_ls_iterations=8)))
         self.step = jax.jit(self.phys.step)
         chunk = 250
 

@@ -80,6 +80,11 @@ class TrainConfig:
     cut="episodes" an update holds at least that many; the logs count the real steps)."""
     seed: int = 0
     lr: float = 1e-3
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    """"linear": the learning rate falls linearly from lr to lr * lr_end over the run's
+    optimiser steps (num_updates x epochs x minibatches for PPO), as Brax/CleanRL anneal it."""
+    lr_end: float = 0.0
+    """Final learning rate of the linear schedule, as a fraction of lr."""
     gamma: float = 1.0
     value_coeff: float = 0.01
     entropy_coef: float = 0.0
@@ -158,6 +163,8 @@ class TrainConfig:
             need(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         need(self.reset_pool_size >= 0, f"reset_pool_size must be >= 0, got {self.reset_pool_size}")
         need(self.lr > 0, f"lr must be > 0, got {self.lr}")
+        need(self.lr_schedule in ("constant", "linear"), f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
+        need(0 <= self.lr_end <= 1, f"lr_end is a fraction of lr in [0, 1], got {self.lr_end}")
         need(0 < self.gamma <= 1, f"gamma must be in (0, 1], got {self.gamma}")
         need(0 <= self.mean_ratio <= 1, f"mean_ratio must be in [0, 1], got {self.mean_ratio}")
         need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or None")
@@ -240,11 +247,16 @@ def config_from_dict(d: Mapping[str, Any]) -> TrainConfig:
 
 
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-    """RMSprop as PyTorch's (decay 0.97, eps outside the sqrt) or Adam, after optional clipping."""
+    """RMSprop as PyTorch's (decay 0.97, eps outside the sqrt) or Adam, after optional clipping;
+    the learning rate constant or linearly annealed (`lr_schedule`)."""
+    lr: float | optax.Schedule = config.lr
+    if config.lr_schedule == "linear":
+        per_update = config.ppo.epochs * config.ppo.num_minibatches if config.learner == "ppo" else 1
+        lr = optax.linear_schedule(config.lr, config.lr * config.lr_end, config.num_updates * per_update)
     if config.resolved_optimizer == "rmsprop":
-        tx = optax.rmsprop(config.lr, decay=config.rmsprop_decay, eps=config.rmsprop_eps, eps_in_sqrt=False)
+        tx = optax.rmsprop(lr, decay=config.rmsprop_decay, eps=config.rmsprop_eps, eps_in_sqrt=False)
     else:
-        tx = optax.adam(config.lr, eps=config.adam_eps)
+        tx = optax.adam(lr, eps=config.adam_eps)
     if config.max_grad_norm is not None:
         tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
     return tx

@@ -21,8 +21,19 @@ SAFETY_FILTERS = ("none", "cbf", "cbf-scripted")
 defenders) only, which then yield to the learners' commands, taken as given."""
 
 
+LOOP_UNROLL: int | None = None
+"""Iterations of the certificate's QP loops (power iteration, FISTA) unrolled into one loop body
+under XLA; None: all of them on a GPU, where it cut the barrier's share of a batched env step by
+40% (1.89 -> 1.15 ms at 256 envs, H200, docs/results/gpu-profile.md), and none on a CPU, where
+unrolled loops only lengthen the compile."""
+
+
 def _fori(n, body, init):
-    return jax.lax.fori_loop(0, n, body, init)
+    if LOOP_UNROLL is None:
+        unroll = n if jax.default_backend() == "gpu" else 1
+    else:
+        unroll = max(1, min(LOOP_UNROLL, n))
+    return jax.lax.fori_loop(0, n, body, init, unroll=unroll)
 
 
 def barrier_config(cfg: barrier.BarrierConfig | dict | None = None) -> barrier.BarrierConfig:

@@ -139,9 +139,7 @@ class Pursuit(RobotTask):
             n_blue=cfg.n_predators,
             n_red=1 if cfg.evade else 0,
             ball=False,
-            fidelity=cfg.fidelity,
-            substeps=cfg.substeps,
-            params=cfg.params,
+            **cfg.scene_physics(),
         )
         rows = np.full(cfg.n_rows, -1, np.int32)
         rows[: cfg.n_predators] = np.arange(cfg.n_predators)

@@ -68,6 +68,10 @@ class RobotTaskConfig:
     """Decision steps before truncation."""
     substeps: int | None = None
     """Physics substeps per control step (None: the scene's default for the fidelity)."""
+    solver_iterations: int | None = None
+    """Newton iterations per physics step (None: `scene.DEFAULT_SOLVER` for the fidelity)."""
+    solver_ls_iterations: int | None = None
+    """Line-search iterations per Newton iteration (None: `scene.DEFAULT_SOLVER`)."""
     params: robot.PhysicalParams = robot.PhysicalParams()
     randomize: dr_lib.DomainRandomization = dr_lib.DomainRandomization()
     """Domain randomization, noise and latency (all off by default)."""
@@ -89,12 +93,20 @@ class RobotTaskConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.substeps is not None and self.substeps < 1:
             raise ValueError(f"substeps must be >= 1 or None, got {self.substeps}")
+        for name in ("solver_iterations", "solver_ls_iterations"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1 or None, got {getattr(self, name)}")
         if self.randomize.dr_wheel_radius > 0 and self.fidelity != "planar":
             raise ValueError("dr_wheel_radius is only modelled in the planar fidelity")
         self.validate()
 
     def validate(self) -> None:
         """The task's own checks (subclass configs override it); run by `__post_init__`."""
+
+    def scene_physics(self) -> dict[str, Any]:
+        """The SceneConfig fields every robot task passes through (fidelity, substeps, solver, params)."""
+        return dict(fidelity=self.fidelity, substeps=self.substeps, solver_iterations=self.solver_iterations,
+                    solver_ls_iterations=self.solver_ls_iterations, params=self.params)  # fmt: skip
 
 
 class RobotTask(Env, abc.ABC):

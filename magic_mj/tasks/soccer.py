@@ -158,11 +158,9 @@ class Soccer(RobotTask):
             n_blue=cfg.n_attackers,
             n_red=cfg.n_defenders,
             ball=True,
-            fidelity=cfg.fidelity,
-            substeps=cfg.substeps,
             field_half_length=cfg.field_half_length,
             goal_width=cfg.goal_width,
-            params=cfg.params,
+            **cfg.scene_physics(),
         )
         rows = np.full(cfg.max_attackers, -1, np.int32)
         rows[: cfg.n_attackers] = np.arange(cfg.n_attackers)
