@@ -47,7 +47,8 @@ def evaluate(run_dir: pathlib.Path, episodes: int, seed: int) -> dict:
     env, n = loaded.env, loaded.env.n_agents
 
     def steps_and_density(link_mask_fn):
-        actor = acting.policy_actor(loaded.policy, loaded.params, env, link_mask_fn=link_mask_fn)
+        actor = acting.policy_actor(loaded.policy, loaded.params, env, link_mask_fn=link_mask_fn,
+                                     bound=acting.recipe_bound(loaded.recipe))
         res = acting.run_episodes(env, actor, episodes, batch=min(episodes, 1000), seed=seed)
         return float(res.metrics["steps_taken"].mean()), float(res.density[:, 0].mean())
 

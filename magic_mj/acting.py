@@ -142,13 +142,41 @@ def scripted_actor(env: Env) -> Actor:
     return Actor("scripted", lambda batch: (), act)
 
 
-def policy_actor(policy, params, env: Env, deterministic: bool = False, link_mask_fn: LinkMaskFn | None = None,
-                 message_noise: float = 0.0) -> Actor:  # fmt: skip
-    """A trained policy: samples (or takes the mode of) its action distribution per agent; the
-    carry is reset where an episode starts (state.t == 0). `link_mask_fn` (message dropout, as
-    `randomize.link_mask_fn` makes) and `message_noise` perturb its messages."""
+def sample_actions(spec, dists: Any, key: jax.Array, *, bound: str = "tanh", deterministic: bool = False) -> jax.Array:
+    """Actions [B, A, ...] of a batch of action distributions (`dists` leaves [B, A, ...], as
+    `policy_step` returns them): per env `heads.sample(spec, d, k, bound=bound)` with the B keys of
+    `jax.random.split(key, B)`, or `heads.mode(spec, d, bound=bound)` when `deterministic`.
+
+    The one sampler of the project: training's rollout and every actor (eval, render,
+    select-checkpoint, robustness, zeroshot, the Robotarium check) act through it, with the
+    recipe's `train.action_bound`, so a policy is evaluated with the action distribution it was
+    trained with."""
     from magic_mj.policies import heads
 
+    if deterministic:
+        return jax.vmap(lambda d: heads.mode(spec, d, bound=bound))(dists)
+    batch = jax.tree.leaves(dists)[0].shape[0]
+    return jax.vmap(lambda d, k: heads.sample(spec, d, k, bound=bound))(dists, jax.random.split(key, batch))
+
+
+def recipe_bound(recipe: Any) -> str:
+    """The action bound a recipe (single- or multi-task) trained with: `recipe.train.action_bound`
+    ("tanh" when the recipe has no train table, TrainConfig's default)."""
+    train = getattr(recipe, "train", None)
+    return getattr(train, "action_bound", "tanh") if train is not None else "tanh"
+
+
+def policy_actor(policy, params, env: Env, deterministic: bool = False, link_mask_fn: LinkMaskFn | None = None,
+                 message_noise: float = 0.0, *, bound: str = "tanh") -> Actor:  # fmt: skip
+    """A trained policy: samples (or takes the mode of) its action distribution per agent
+    (`sample_actions`, with the `bound` of continuous actions the policy was trained with: pass
+    the recipe's `train.action_bound`, e.g. through `recipe_bound`); the carry is reset where an
+    episode starts (state.t == 0). `link_mask_fn` (message dropout, as `randomize.link_mask_fn`
+    makes) and `message_noise` perturb its messages."""
+    from magic_mj.policies import heads
+
+    if bound not in heads.BOUNDS:
+        raise ValueError(f"unknown action bound {bound!r}; choose one of {heads.BOUNDS}")
     spec = env.action_spec
     n = env.n_agents
 
@@ -159,10 +187,7 @@ def policy_actor(policy, params, env: Env, deterministic: bool = False, link_mas
         out, carry = policy_step(policy, params, states.obs, states.alive, carry, jax.random.split(k_pol, batch),
                                  link_mask=link_masks(link_mask_fn, k_link, states), message_noise=message_noise,
                                  deterministic=deterministic)  # fmt: skip
-        if deterministic:
-            action = jax.vmap(lambda d: heads.mode(spec, d))(out.dist)
-        else:
-            action = jax.vmap(lambda d, k: heads.sample(spec, d, k))(out.dist, jax.random.split(k_act, batch))
+        action = sample_actions(spec, out.dist, k_act, bound=bound, deterministic=deterministic)
         return action, carry, {"graphs": out.graphs, "comm_action": out.comm_action}
 
     return Actor(getattr(policy, "name", "policy"), lambda batch: initial_carry(policy, n, batch), act,

@@ -304,12 +304,13 @@ def policy_source(policy: str = "run", run: str | None = None, task: str | None 
 
 
 def run_actor(exp: Experiment, params: Any, deterministic: bool):
-    """The actor of `exp`'s policy with `params`, with its task's message dropout and noise (what
-    eval, render and checkpoint selection act with)."""
+    """The actor of `exp`'s policy with `params`, with its task's message dropout and noise and its
+    recipe's action bound (what eval, render, robustness and checkpoint selection act with)."""
     from magic_mj import acting
 
     return acting.policy_actor(exp.policy, params, exp.env, deterministic=deterministic,
-                               link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise)  # fmt: skip
+                               link_mask_fn=exp.link_mask_fn, message_noise=exp.message_noise,
+                               bound=acting.recipe_bound(exp.recipe))  # fmt: skip
 
 
 def init_params(exp: Experiment) -> Any:

@@ -15,7 +15,6 @@ k's mean and standard error over batches), the thesis's Figures 4.3/4.4.
 
 from __future__ import annotations
 
-import json
 import math
 import pathlib
 from collections.abc import Sequence
@@ -36,7 +35,7 @@ from magic_mj.tasks.meta import MetaConfig, MetaEnv
 
 def sequential_episodes(
     env: MetaEnv, policy: Policy, params: Any, key: jax.Array, batches: int, *, keep_carry: bool,
-    deterministic: bool = False,
+    deterministic: bool = False, bound: str = "tanh",
 ) -> dict[str, jax.Array]:  # fmt: skip
     """Each inner episode's metrics, metric -> [batches, env.config.episodes].
 
@@ -48,7 +47,7 @@ def sequential_episodes(
     init_carry = batched_initial_carry(policy, env.n_agents, batches)
     # The acting layer's policy actor resets the carry where the meta-episode starts (t == 0);
     # MT policies also start every inner episode afresh.
-    actor = acting.policy_actor(policy, params, env, deterministic=deterministic)
+    actor = acting.policy_actor(policy, params, env, deterministic=deterministic, bound=bound)
 
     def step(c, k):
         es, carry, acc, finished = c
@@ -107,12 +106,13 @@ def zero_shot(
               "episodes": episodes, "deterministic": deterministic, "tasks": {}}  # fmt: skip
     for i, (spec, env) in enumerate(zip(tasks, envs, strict=True)):
         per = sequential_episodes(env, loaded.policy, loaded.params, jax.random.key(seed * 1000 + i), batches,
-                                  keep_carry=keep, deterministic=deterministic)  # fmt: skip
+                                  keep_carry=keep, deterministic=deterministic,
+                                  bound=acting.recipe_bound(loaded.recipe))  # fmt: skip
         per = jax.device_get(per)
         result["tasks"][spec.label] = {"task": spec.task, "overrides": dict(spec.overrides), "n_agents": env.n_agents,
                                        "metrics": {m: summarize(np.asarray(v)) for m, v in per.items()}}  # fmt: skip
     out = pathlib.Path(out) if out is not None else pathlib.Path(run) / "zeroshot.json"
-    ckpt_lib.atomic_write_text(out, json.dumps(ckpt_lib.json_ready(result), indent=2))
+    ckpt_lib.atomic_write_text(out, ckpt_lib.dumps(result))
     plot(result, out.with_suffix(".png"))
     return result
 

@@ -115,7 +115,8 @@ def run_magic_mj(export_dir, episodes: int, *, barrier: bool, deterministic: boo
 
     overrides = {"safety_filter": "cbf"} if barrier else {}
     loaded = runs.load_run(pathlib.Path(export_dir) / "policy", **overrides)
-    actor = acting.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic)
+    actor = acting.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic,
+                                 bound=acting.recipe_bound(loaded.recipe))  # the bound it was trained with
     res = acting.run_episodes(loaded.env, actor, episodes, batch=min(batch, episodes), seed=seed, record=True)
     metrics = dict(res.metrics)
     metrics.update(trajectory_robotarium_counts(loaded.env, res.qpos, res.metrics["control_steps"]))
