@@ -14,7 +14,11 @@ What it maps (built on the env's pure `reset` / `step`, so everything jits and v
 - spaces from `jaxmarl.environments.spaces`: observations `Box(-inf, inf, (obs_size,))`; actions
   `Discrete(n)` (one head), `MultiDiscrete([n] * heads)` or `Box(low, high, (dim,))`.
 - actions: one per agent, of the space's shape or with an extra trailing axis of 1 (JaxMARL's
-  IPPO passes discrete actions as `[1]`); cast to int32 / float32.
+  IPPO passes discrete actions as `[1]`); cast to int32 / float32. A discrete action that is not
+  an integer in [0, n) (NaN, 1.7, 99: under jit it cannot raise) is replaced by the task's safe
+  action and flagged in `infos["invalid_actions"]` ([k] float32, 1 for that agent at that step).
+- importing the module selects a headless OpenGL backend (MUJOCO_GL=egl) on a Linux machine
+  without a display when MUJOCO_GL is unset, as the `magic-mj` command does.
 - rewards `{agent: []}`; dones `{agent: [], "__all__": []}`, an episode's end whether the rules
   ended it or the time limit did. JaxMARL has no terminated/truncated split, so `infos` carries
   both, per agent: `infos["terminated"]`, `infos["truncated"]` ([k] bool).
@@ -34,13 +38,19 @@ import io
 import sys
 from functools import partial
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-from flax import struct
+from magic_mj.render import ensure_headless_gl
 
-from magic_mj import multiagent
-from magic_mj.tasks.base import Env, EnvState
+# MuJoCo picks its OpenGL backend once, when it is first imported (JaxMARL's own environments
+# import it): choose a headless one now on a machine without a display, as `magic-mj` does.
+ensure_headless_gl()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from flax import struct  # noqa: E402
+
+from magic_mj import multiagent  # noqa: E402
+from magic_mj.tasks.base import Env, EnvState  # noqa: E402
 
 
 def _import_jaxmarl_quietly():
@@ -108,7 +118,8 @@ class MagicMJEnv(MultiAgentEnv):
         return self.get_obs(state), state
 
     def step_env(self, key: jax.Array, state: MagicMJState, actions: dict[str, jax.Array]):
-        es = self.env.step(state.env_state, self._stack_actions(actions))
+        stacked, invalid = self._stack_actions(actions, with_invalid=True)
+        es = self.env.step(state.env_state, stacked)
         done = es.done
         k = self.num_agents
         rewards = {a: es.reward[self._rows[i]] for i, a in enumerate(self.agents)}
@@ -117,6 +128,7 @@ class MagicMJEnv(MultiAgentEnv):
         infos = {
             "terminated": jnp.full((k,), es.terminated),
             "truncated": jnp.full((k,), es.truncated),
+            "invalid_actions": invalid.astype(jnp.float32),
             **{f"episode/{m}": jnp.full((k,), jnp.where(done, v, 0.0), jnp.float32) for m, v in es.metrics.items()},
         }
         new = MagicMJState(done=done, step=es.t, env_state=es)
@@ -132,8 +144,10 @@ class MagicMJEnv(MultiAgentEnv):
         shape = (*spec.shape, spec.n_actions) if spec.kind == "discrete" else spec.shape
         return {a: jnp.ones(shape, bool) for a in self.agents}
 
-    def _stack_actions(self, actions: dict[str, jax.Array]) -> jax.Array:
-        """{agent: action} -> [n_agents, *action_shape] with zeros in the padding rows."""
+    def _stack_actions(self, actions: dict[str, jax.Array], with_invalid: bool = False):
+        """{agent: action} -> [n_agents, *action_shape] with zeros in the padding rows (and, with
+        `with_invalid`, [k] bool: the agents whose discrete action was not an integer in [0, n):
+        NaN, a fraction such as 1.7, 99; such an action is replaced by the task's safe one)."""
         missing = [a for a in self.agents if a not in actions]
         extra = sorted(set(actions) - set(self.agents))
         if missing or extra:
@@ -148,9 +162,31 @@ class MagicMJEnv(MultiAgentEnv):
                     f"{self.name}: action of {a} has shape {x.shape}, expected {spec.shape} (or with a trailing 1); "
                     "batch over environments with jax.vmap"
                 )
-            rows.append(x.reshape(spec.shape).astype(dtype))
+            rows.append(x.reshape(spec.shape))
         full = jnp.zeros((self.env.n_agents, *spec.shape), dtype)
-        return full.at[self._rows].set(jnp.stack(rows))
+        if spec.kind == "discrete":
+            x = jnp.stack(rows).astype(jnp.float32)
+            ok = jnp.isfinite(x) & (x == jnp.round(x)) & (x >= 0) & (x < spec.n_actions)
+            invalid = ~ok.reshape(len(rows), -1).all(-1)
+            act = jnp.where(ok, jnp.where(ok, x, 0).astype(dtype), _safe_action(self.env))
+        else:
+            act = jnp.stack(rows).astype(dtype)
+            invalid = ~jnp.isfinite(act).reshape(len(rows), -1).all(-1)  # the task counts them too
+        full = full.at[self._rows].set(act)
+        return (full, invalid) if with_invalid else full
+
+
+def _safe_action(env: Env) -> int:
+    """The discrete action an invalid one is replaced by: robot tasks take -1 (out of range: they
+    command their safe action and count it in their `invalid_actions` metric); the grid worlds
+    stay (predator-prey) or brake (traffic junction)."""
+    from magic_mj.tasks import grid_pp, grid_tj
+
+    if isinstance(env, grid_pp.GridPredatorPrey):
+        return grid_pp.STAY
+    if isinstance(env, grid_tj.GridTrafficJunction):
+        return grid_tj.BRAKE
+    return -1
 
 
 def _action_space(env: Env):

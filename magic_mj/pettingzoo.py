@@ -23,6 +23,10 @@ What it maps:
   (a fresh random seed the first time).
 - `render()` (render_mode="rgb_array", robot tasks only): the current world from the scene's top
   camera through `magic_mj.render.EpisodeRenderer`, with the pursuit prey and vision rings.
+  Importing this module selects a headless OpenGL backend (MUJOCO_GL=egl) on a Linux machine
+  without a display when MUJOCO_GL is unset, as the `magic-mj` command does.
+- discrete actions must be integers in [0, n) (a float with an integral value is taken); 1.7,
+  NaN or 99 raise a ValueError naming the agent and the value.
 
 Each step calls the env's cached jitted `step` on one env and copies the results to the host; see
 docs/results/peer-learner.md for the measured steps per second.
@@ -32,13 +36,19 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
-import jax
-import numpy as np
-from pettingzoo import ParallelEnv
+from magic_mj.render import ensure_headless_gl
 
-from magic_mj import multiagent, robot
-from magic_mj.tasks.base import Env
+# MuJoCo picks its OpenGL backend once, when it is first imported (by gymnasium's MuJoCo envs or
+# by render()): choose a headless one now on a machine without a display, as `magic-mj` does.
+ensure_headless_gl()
+
+import gymnasium  # noqa: E402
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+from pettingzoo import ParallelEnv  # noqa: E402
+
+from magic_mj import multiagent, robot  # noqa: E402
+from magic_mj.tasks.base import Env  # noqa: E402
 
 __all__ = ["MagicMJParallelEnv", "parallel_env"]
 
@@ -141,6 +151,8 @@ class MagicMJParallelEnv(ParallelEnv):
             x = np.asarray(actions[a])
             if x.size != full[r].size:
                 raise ValueError(f"{self.env.name}: action of {a} has shape {x.shape}, expected {spec.shape}")
+            if spec.kind == "discrete":
+                _check_discrete(self.env.name, a, x, spec.n_actions)
             full[r] = x.reshape(spec.shape)
         return full
 
@@ -170,6 +182,18 @@ class MagicMJParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _check_discrete(name: str, agent: str, x: np.ndarray, n: int) -> None:
+    """ValueError naming the agent and its value unless `x` holds integers in [0, n): a float such
+    as 1.7 is refused rather than truncated (2.0 is taken as 2), NaN is named as NaN."""
+    if x.dtype == np.bool_ or not (np.issubdtype(x.dtype, np.integer) or np.issubdtype(x.dtype, np.floating)):
+        raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})")
+    if np.issubdtype(x.dtype, np.floating) and not np.all(np.isfinite(x) & (x == np.round(x))):
+        raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n}), "
+                         "not NaN, inf or fractions (they are not rounded)")  # fmt: skip
+    if np.any((x < 0) | (x >= n)):
+        raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})")
 
 
 def _obs_space(env: Env) -> gymnasium.spaces.Box:

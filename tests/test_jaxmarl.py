@@ -158,3 +158,20 @@ def test_peer_table_averages_the_last_tenth_of_each_curve(tmp_path):
     assert set(got) == {"ippo", "nocomm"} and got["ippo"]["env_steps"] == 40960
     assert got["ippo"]["success"] == 0.5 and got["nocomm"]["success"] == 1.0  # updates 19 and 20
     assert got["nocomm"]["return"] == -19.5 and out.with_suffix(".png").stat().st_size > 0
+
+
+def test_invalid_discrete_actions_are_flagged_and_made_safe():
+    """Under jit an action cannot raise: 99, 1.7 or NaN become the task's safe action (stay, on
+    the predator-prey grid) and `infos["invalid_actions"]` flags the agent (issue 37)."""
+    env = MagicMJEnv("grid-pp-easy")
+    _, state = env.reset(jax.random.key(0))
+    step = jax.jit(env.step_env)
+    bad = {"agent_0": jnp.asarray(99), "agent_1": jnp.asarray(1.7), "agent_2": jnp.asarray(jnp.nan)}
+    _, after, _, _, infos = step(jax.random.key(1), state, bad)
+    np.testing.assert_array_equal(np.asarray(infos["invalid_actions"]), [1.0, 1.0, 1.0])
+    stay = {a: jnp.asarray(4) for a in env.agents}
+    _, want, _, _, ok = step(jax.random.key(1), state, stay)
+    np.testing.assert_array_equal(np.asarray(after.env_state.physics.predator_pos), np.asarray(want.env_state.physics.predator_pos))
+    np.testing.assert_array_equal(np.asarray(ok["invalid_actions"]), [0.0, 0.0, 0.0])
+    _, _, _, _, mixed = step(jax.random.key(1), state, {**stay, "agent_1": jnp.asarray(2.0)})
+    np.testing.assert_array_equal(np.asarray(mixed["invalid_actions"]), [0.0, 0.0, 0.0])
