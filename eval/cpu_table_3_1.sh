@@ -7,7 +7,7 @@
 #   (RUNS=runs SEEDS="0 1 2" STEPS=20000000 BUDGET=9000 CORE=1 OUT=runs/t31-table_3_1 TABLE=1 REV=)
 # Resumable: re-run the same command. A seed whose run directory holds summary.json is done (delete
 # it to give the seed more time with a larger BUDGET); any other seed continues from its latest
-# checkpoint (`--resume` starts fresh where there is none). Each seed logs to $RUNS/t31-s<seed>.log.
+# checkpoint (`--resume` only where its recipe.json exists: it refuses a directory without a run). Each seed logs to $RUNS/t31-s<seed>.log.
 # REV=<commit> runs every seed on that commit's code (exported once with `git archive` to
 # $RUNS/t31-code-<commit>, first on PYTHONPATH), so seeds started hours apart run the same code
 # whatever happens to the working tree meanwhile.
@@ -29,8 +29,9 @@ for s in $SEEDS; do
   d="$RUNS/t31-s$s"; dirs+=("$d")
   if [ -f "$d/summary.json" ]; then echo "$(date -Is) seed $s: done ($d/summary.json)"; continue; fi
   echo "$(date -Is) seed $s: training in $d (log $d.log)"
+  flag=""; [ -f "$d/recipe.json" ] && flag="--resume"  # --resume refuses a directory without a run
   taskset -c "$CORE" $PY -m magic_mj.cli train --config train/grid-pp-medium-magic.toml --seed "$s" --out "$d" \
-    --total-steps "$STEPS" --time-budget "$BUDGET" --resume --no-progress >> "$d.log" 2>&1 \
+    --total-steps "$STEPS" --time-budget "$BUDGET" $flag --no-progress >> "$d.log" 2>&1 \
     || { echo "$(date -Is) seed $s: train failed: $(tail -1 "$d.log")"; exit 1; }
 done
 [ "${TABLE:-1}" = 0 ] || taskset -c "$CORE" $PY eval/table_pp.py --runs "${dirs[@]}" --out "$OUT"

@@ -8,7 +8,8 @@
 defaults, so that a resume can tell what was asked for:
 
 - a new run: `out` must not hold a run yet (no recipe.json, no checkpoint);
-- `--resume`: the run's own `recipe.json` is the base; every requested value must agree with it,
+- `--resume`: `out` must hold a run (refused otherwise: no silent fresh start); the run's own
+  `recipe.json` is the base; every requested value must agree with it,
   except the fields a resumed run may change (`train.RESUMABLE_FIELDS`: total_steps,
   checkpoint_every, ...); the checkpoint resumed from is the newest intact one (or `resume_step`);
   damaged and newer checkpoints are moved out of `checkpoints/` (to `damaged_checkpoints/` and
@@ -16,13 +17,16 @@ defaults, so that a resume can tell what was asked for:
   checkpoint resumed from.
 
 Nothing is written before every check has passed, so a refused command leaves the directory as
-it was. `recipe.json` is written once for a new run, and on a resume only when a resumable field
+it was. One writer per run: `commit` takes the lock file `train.lock` (the trainer's pid; a lock
+whose process has ended is stale and replaced), and a directory another live trainer holds is
+refused. `recipe.json` is written once for a new run, and on a resume only when a resumable field
 changed, so it always describes what ran.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 import shutil
 from collections.abc import Callable, Mapping
@@ -46,6 +50,72 @@ def checkpoint_steps(out: pathlib.Path) -> list[int]:
 
 def holds_run(out: pathlib.Path) -> bool:
     return (pathlib.Path(out) / "recipe.json").is_file() or bool(checkpoint_steps(out))
+
+
+LOCK_NAME = "train.lock"
+"""The run directory's lock file: the pid of the `magic-mj train` writing it (`acquire_lock`)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def lock_holder(out: str | os.PathLike) -> int | None:
+    """The pid of the live process (other than this one) that holds `out`'s lock, or None (no
+    lock, or a stale one: its process has ended)."""
+    try:
+        text = (pathlib.Path(out) / LOCK_NAME).read_text().strip()
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+        return None
+    except OSError:
+        return None
+    pid = int(text) if text.isdigit() else None
+    if pid is None or pid == os.getpid() or not _pid_alive(pid):
+        return None
+    return pid
+
+
+def _held_error(out: pathlib.Path, pid: int) -> RunDirError:
+    return RunDirError(f"--out {str(out)!r} is being written by another `magic-mj train` (pid {pid}, lock "
+                       f"{str(out / LOCK_NAME)!r}); wait for it to end, or stop it, before resuming")  # fmt: skip
+
+
+def acquire_lock(out: str | os.PathLike) -> pathlib.Path:
+    """Take `out`'s lock for this process (its pid in `out/train.lock`, created exclusively);
+    a stale lock (its process ended) is replaced. RunDirError when a live process holds it."""
+    out = pathlib.Path(out)
+    path = out / LOCK_NAME
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            pid = lock_holder(out)
+            if pid is not None:
+                raise _held_error(out, pid) from None
+            path.unlink(missing_ok=True)  # stale: its process has ended
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()}\n")
+        return path
+    raise RunDirError(f"cannot take the lock {str(path)!r}: other processes keep taking it")
+
+
+def release_lock(out: str | os.PathLike) -> None:
+    """Remove `out`'s lock if this process holds it."""
+    path = pathlib.Path(out) / LOCK_NAME
+    try:
+        if path.read_text().strip() == str(os.getpid()):
+            path.unlink()
+    except OSError:
+        pass
 
 
 def merge(base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
@@ -80,9 +150,12 @@ class TrainingPlan:
     moves: list[tuple[int, str, str]] = dataclasses.field(default_factory=list)
     """(step, reason, destination folder name) of checkpoints taken out of checkpoints/."""
 
-    def commit(self, report: Callable[[str], Any] = print) -> None:
-        """Create the directory, set checkpoints aside, cut metrics.csv, write recipe.json."""
+    def commit(self, report: Callable[[str], Any] = print, lock: bool = True) -> None:
+        """Create the directory, take its lock (`acquire_lock`; released by `release_lock`), set
+        checkpoints aside, cut metrics.csv, write recipe.json."""
         fileio.ensure_writable_dir(self.out)
+        if lock:
+            acquire_lock(self.out)
         for step, reason, folder in self.moves:
             dest = _free_name(self.out / folder / str(step))
             dest.parent.mkdir(exist_ok=True)
@@ -117,12 +190,19 @@ def plan_training(requested: Mapping[str, Any], out: str | pathlib.Path, *, resu
         what = f"checkpoints up to update {steps[-1]}" if steps else "a recipe.json"
         raise RunDirError(f"--out {str(out)!r} already holds a run ({what}); pass --resume to continue it, "
                           "or choose another --out")  # fmt: skip
+    holder = lock_holder(out)
+    if holder is not None:
+        raise _held_error(out, holder)
+    if resume and not holds_run(out):
+        what = "does not exist" if not out.exists() else "holds no run (no recipe.json, no checkpoint)"
+        raise RunDirError(f"--resume: {str(out)!r} {what}; drop --resume to start a new run there")
     own = (out / "recipe.json").is_file() and resume
     base = runs.load_recipe_dict(out / "recipe.json") if own else {}
     recipe = runs.Recipe.from_dict(merge(base, requested))
     if own:
         _check_agrees(runs.Recipe.from_dict(base), recipe)
     experiment = runs.assemble(recipe)
+    runs.check_fits_memory(experiment)
     plan = TrainingPlan(out=out, experiment=experiment, resume=resume, resume_from=None)
     if resume and checkpoint_steps(out):
         _choose_checkpoint(plan, resume_step)
