@@ -16,7 +16,6 @@ message (exit status 2), not a traceback.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import pathlib
 import sys
@@ -35,6 +34,13 @@ from magic_mj.robotarium.commands import (
 
 class UsageError(Exception):
     """A problem with what the user asked for; printed as one line."""
+
+
+def _json(obj, indent: int | None = None) -> str:
+    """What a command prints as JSON: strict (NaN and infinities as null, never `NaN`)."""
+    from magic_mj import fileio
+
+    return fileio.dumps(obj, indent=indent, sort_keys=False)
 
 
 def _setup_jax(cache: bool = True) -> None:
@@ -119,13 +125,21 @@ def cmd_train(a: Train) -> int:
     })  # fmt: skip
     plan = rundir.plan_training(requested, a.out, resume=a.resume, resume_step=a.resume_step)
     init_params = runs.init_params(plan.experiment) if plan.resume_from is None else None
-    plan.commit(report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr))
-    summary = _run_training(plan, a.time_budget, a.progress, init_params)
-    final = summary.get("final", {})
-    print(json.dumps({"out": str(plan.out), "updates": summary["updates"], "env_steps": summary["env_steps"],
-                      "env_sps": summary["env_sps"], "success": final.get("success"),
-                      "steps_taken": final.get("steps_taken"), "return": final.get("return"),
-                      "stopped_by": summary.get("stopped_by")}))  # fmt: skip
+    from magic_mj.learn import distributed
+
+    lock = distributed.is_writer()  # one lock per run directory: its writer's
+    plan.commit(report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr), lock=lock)
+    try:
+        summary = _run_training(plan, a.time_budget, a.progress, init_params)
+    finally:
+        if lock:
+            rundir.release_lock(plan.out)
+    last, won = summary.get("last", {}), summary.get("success", {})
+    # success: the last logged window's (where episodes ended), and the best window so far
+    print(_json({"out": str(plan.out), "updates": summary["updates"], "env_steps": summary["env_steps"],
+                 "env_sps": summary["env_sps"], "success": won.get("last"), "success_best": won.get("best"),
+                 "steps_taken": last.get("steps_taken"), "return": last.get("return"),
+                 "stopped_by": summary.get("stopped_by")}))  # fmt: skip
     return 0
 
 
@@ -183,7 +197,7 @@ def cmd_eval(a: Eval) -> int:
         run=a.run, policy=a.policy, task=a.task, episodes=a.episodes, seeds=a.seeds, mode=a.mode,
         batch=a.batch, out=a.out, task_overrides=rundir.parse_free_overrides(a.task_override, "task"),
     )  # fmt: skip
-    print(json.dumps(result, indent=2) if a.json else evaluate.format_table(result))
+    print(_json(result, indent=2) if a.json else evaluate.format_table(result))
     return 0
 
 
@@ -220,7 +234,7 @@ def cmd_select_checkpoint(a: SelectCheckpoint) -> int:
         progress=a.progress,
     )  # fmt: skip
     best = result["selected"]
-    print(json.dumps({"out": result["out"], "update": int(best["update"]), "env_steps": best["env_steps"], a.metric: best[a.metric],
+    print(_json({"out": result["out"], "update": int(best["update"]), "env_steps": best["env_steps"], a.metric: best[a.metric],
                       "feasible": best.get("feasible"), "checkpoints": len(result["checkpoints"])}))  # fmt: skip
     return 0
 
@@ -257,7 +271,7 @@ class Render:
 
 
 def _print_written(info: dict, as_json: bool) -> None:
-    print(json.dumps(info) if as_json else f"wrote {info['out']} ({info['frames']} frames, {info['render_s']:.1f} s)")
+    print(_json(info) if as_json else f"wrote {info['out']} ({info['frames']} frames, {info['render_s']:.1f} s)")
 
 
 def cmd_render(a: Render) -> int:
@@ -333,7 +347,7 @@ def cmd_robustness(a: Robustness) -> int:
         raise UsageError(f"--levels must be comma-separated numbers, got {a.levels!r}") from e
     result = robustness.sweep(list(a.run), a.param, levels, episodes=a.episodes, fidelity=a.fidelity, out=a.out,
                               batch=a.batch, task_overrides=rundir.parse_free_overrides(a.task_override, "task"))  # fmt: skip
-    print(json.dumps(result, indent=2))
+    print(_json(result, indent=2))
     return 0
 
 
@@ -361,7 +375,7 @@ def cmd_bench(a: Bench) -> int:
     result = bench.as_dict(bench.run(a.scene, a.fidelity, a.batch, a.steps, physics_only=a.physics_only,
                                      cpu_steps=a.cpu_steps))  # fmt: skip
     if a.json:
-        print(json.dumps(result))
+        print(_json(result))
     else:
         for k, v in result.items():
             print(f"{k:32} {v}")
@@ -384,8 +398,87 @@ COMMANDS = {
 }
 
 
+def _parse(argv: list[str]):
+    """tyro's parse of `argv`; a parse error ends the program with one line on stderr (exit 2)
+    instead of tyro's boxed message (`--help` is printed as tyro formats it)."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf):
+            return tyro.extras.subcommand_cli_from_dict(
+                {name: cls for name, (cls, _) in COMMANDS.items()},
+                prog="magic-mj",
+                description=__doc__.split("\n\n")[0],
+                args=argv,
+            )
+    except SystemExit as e:
+        if not e.code:
+            sys.stderr.write(buf.getvalue())
+            raise
+        command = argv[0] if argv and argv[0] in COMMANDS else ""
+        print(f"magic-mj{' ' + command if command else ''}: error: {_one_line_parse_error(buf.getvalue())}",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(2) from None
+
+
+def _one_line_parse_error(text: str) -> str:
+    """tyro's boxed error as one line: the message, a "perhaps you meant" flag or the list of
+    subcommands where tyro gives one (not the box, the help pointers, nor the `None` that stands
+    for "not given" in an optional flag's choices)."""
+    import re
+
+    sections: list[list[str]] = [[]]
+    boxed = False  # rich draws a box on a terminal that takes it; plain text has a title line
+    for raw in text.splitlines():
+        inner = raw.strip()
+        if inner.startswith(("╭", "╰")):
+            boxed = True
+            continue
+        line = inner.strip("│").strip()
+        if re.fullmatch(r"[─-]{3,}", line):
+            sections.append([])
+        elif line:
+            sections[-1].append(line)
+    if not boxed and len(sections) > 1:
+        sections = sections[1:]  # the title
+    message = " ".join(sections[0]) or " ".join(text.split()) or "could not parse the command line"
+    m = re.match(r"Error parsing (\S+): no type matching (\S+) could be instantiated from \[(.*?)\]\.", message)
+    if m:
+        kinds = [k for k in m.group(2).split("|") if k != "{None}"]
+        message = f"{m.group(1)}: expected {' or '.join(kinds).lower()}, got {m.group(3)}"
+    message = re.sub(r"'None', |, 'None'", "", message).replace(" Got errors:", "")
+    for sec in sections[1:]:
+        joined = " ".join(sec)
+        if joined.startswith("Perhaps you meant"):
+            flags = [f for f in dict.fromkeys(re.findall(r"(?<![\w-])--[\w-]+", joined)) if f != "--help"]
+            message += f"; perhaps you meant {', '.join(flags)}" if flags else ""
+        elif joined.startswith("Available subcommands"):
+            message += f"; {joined[0].lower()}{joined[1:]}"
+    return message
+
+
+def _quiet_closed_loop(hook):
+    """A sys.unraisablehook that drops asyncio's "Event loop is closed" RuntimeError: what the
+    tensorstore reads still in flight raise from their threads when orbax gives up on a damaged
+    checkpoint and closes their event loop (the damage itself is reported in one line). Anything
+    else goes to `hook`."""
+
+    def quiet(unraisable):
+        value = unraisable.exc_value
+        if isinstance(value, RuntimeError) and str(value) == "Event loop is closed":
+            return
+        hook(unraisable)
+
+    quiet.magic_mj_quiet = True
+    return quiet
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if not getattr(sys.unraisablehook, "magic_mj_quiet", False):
+        sys.unraisablehook = _quiet_closed_loop(sys.unraisablehook)
     from magic_mj.platform import pin_single_core_on_cpu_hosts
 
     pin_single_core_on_cpu_hosts()
@@ -394,12 +487,7 @@ def main(argv: list[str] | None = None) -> int:
         from magic_mj.render import ensure_headless_gl
 
         ensure_headless_gl()
-    args = tyro.extras.subcommand_cli_from_dict(
-        {name: cls for name, (cls, _) in COMMANDS.items()},
-        prog="magic-mj",
-        description=__doc__.split("\n\n")[0],
-        args=argv,
-    )
+    args = _parse(argv)
     handler = next(fn for cls, fn in COMMANDS.values() if isinstance(args, cls))
     _setup_jax()
     from magic_mj.fileio import OutputDirError
@@ -411,6 +499,13 @@ def main(argv: list[str] | None = None) -> int:
         message = " ".join(str(e).split())  # one line, whatever the exception's layout
         print(f"magic-mj {argv[0] if argv else ''}: error: {message}", file=sys.stderr)
         return 2
+    except Exception as e:
+        from magic_mj.learn.driver import NonFiniteError
+
+        if not isinstance(e, NonFiniteError):
+            raise
+        print(f"magic-mj {argv[0]}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 1  # the run failed (not the command line): exit 1
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ policies): typed values, flat keys routed to the nested config that owns them.
 - A value is checked against the field's annotation (int, float, bool, str, Literal, X | None,
   tuple[...], a nested dataclass): `ConfigError` (a ValueError) names the key, the value and the
   expected type in one line. Lists become tuples by annotation, so configs stay hashable; a float
-  with an integral value is accepted for an int field (TOML writes 1e6 as a float).
+  with an integral value is accepted for an int field (TOML writes 1e6 as a float); NaN and
+  infinities are refused for every number field.
 - A flat key that is not a field of the config itself goes to the one nested dataclass field that
   has it (`decision_every` -> `action.decision_every`); dotted keys (`ppo.epochs`) name the path.
   Unknown keys raise, listing the valid ones.
@@ -44,7 +45,7 @@ def describe(annotation: Any) -> str:
     if annotation is int:
         return "an integer"
     if annotation is float:
-        return "a number"
+        return "a finite number"
     if annotation is bool:
         return "true or false"
     if annotation is str:
@@ -81,7 +82,7 @@ def coerce(value: Any, annotation: Any, key: str = "value", where: str = "") -> 
         if isinstance(value, float) and math.isfinite(value) and value.is_integer():
             return int(value)
     elif annotation is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isnan(value):
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
             return float(value)
     elif annotation is str:
         if isinstance(value, str):

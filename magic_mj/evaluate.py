@@ -127,7 +127,6 @@ def evaluate_run(
     task_overrides: dict | None = None,
 ) -> dict[str, Any]:
     """Evaluate a run directory (or the scripted/random baseline of `task`); see `magic-mj eval`."""
-    import json
     import pathlib
 
     from magic_mj import fileio, runs
@@ -151,10 +150,10 @@ def evaluate_run(
         path = pathlib.Path(out)
         if not path.suffix:
             path = path / "eval.json"
-        fileio.atomic_write_text(path, json.dumps(summary, indent=2))
+        fileio.atomic_write_text(path, fileio.dumps(summary, sort_keys=False))
         m0 = next(iter(per_seed))
         me = marl_eval_json("magic_mj", env.name, algo.replace(",", "_"), per_seed[m0])
-        fileio.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), json.dumps(me))
+        fileio.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), fileio.dumps(me, indent=None, sort_keys=False))
     return summary
 
 

@@ -5,7 +5,7 @@
 - `ensure_writable_dir` (a directory) and `check_writable_file` (a file about to be written):
   fail before any work, naming the path; both probe with a real temporary file (permission bits
   alone mislead, e.g. for root), and leave nothing behind.
-- `json_ready` / `dumps`: configs and results as JSON.
+- `json_ready` / `dumps`: configs and results as strict JSON (non-finite numbers as null).
 - `read_metrics_csv`, `truncate_metrics_csv`, `fsync_path`: the training log `metrics.csv`; a
   damaged row names the file and line, a resume keeps exactly the rows up to its checkpoint;
   `read_metrics_csv` also reads a log committed gzipped (`metrics.csv.gz`).
@@ -18,6 +18,7 @@ import csv
 import gzip
 import io
 import json
+import math
 import os
 import pathlib
 import tempfile
@@ -132,7 +133,9 @@ def fsync_path(path: str | os.PathLike) -> None:
 
 
 def json_ready(obj: Any) -> Any:
-    """obj with tuples as lists and numpy scalars as Python numbers, as JSON round-trips it."""
+    """obj with tuples as lists, numpy scalars as Python numbers and non-finite floats (NaN, +-inf)
+    as None, as strict JSON round-trips it (JSON has no NaN or Infinity; `null` stands for a value
+    that has none, e.g. the success of a batch where no episode ended)."""
     import numpy as np
 
     if isinstance(obj, Mapping):
@@ -140,12 +143,15 @@ def json_ready(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [json_ready(v) for v in obj]
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
     return obj
 
 
-def dumps(obj: Any) -> str:
-    return json.dumps(json_ready(obj), indent=2, sort_keys=True)
+def dumps(obj: Any, indent: int | None = 2, sort_keys: bool = True) -> str:
+    """Strict JSON (RFC 8259: no NaN / Infinity, written as null; `json_ready`)."""
+    return json.dumps(json_ready(obj), indent=indent, sort_keys=sort_keys, allow_nan=False)
 
 
 class MetricsFileError(ValueError):

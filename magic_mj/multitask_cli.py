@@ -13,7 +13,6 @@ pinned to a core and JAX starts; the handlers import `magic_mj.learn.multitask` 
 from __future__ import annotations
 
 import dataclasses
-import json
 from typing import Literal
 
 
@@ -53,7 +52,9 @@ def cmd_train_multitask(a: TrainMultitask) -> int:
               "stopped_by": summary.get("stopped_by")}  # fmt: skip
     for lb in recipe.labels:
         report.update({f"{lb}/{m}": final.get(f"{lb}/{m}") for m in ("steps_taken", "success")})
-    print(json.dumps(report))
+    from magic_mj import fileio
+
+    print(fileio.dumps(report, indent=None, sort_keys=False))
     return 0
 
 
@@ -85,5 +86,5 @@ def cmd_zeroshot(a: ZeroShot) -> int:
     tasks = [TaskSpec.parse(t) for t in a.task]
     result = zeroshot.zero_shot(a.run, tasks, batches=a.batches, episodes=a.episodes, seed=a.seed,
                                 deterministic=a.deterministic, out=a.out)  # fmt: skip
-    print(json.dumps(ckpt_lib.json_ready(result), indent=2) if a.json else zeroshot.format_table(result))
+    print(ckpt_lib.dumps(result, sort_keys=False) if a.json else zeroshot.format_table(result))
     return 0

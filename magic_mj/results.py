@@ -61,5 +61,5 @@ def write_table(out: str | pathlib.Path, lines: Sequence[str], table: Any) -> pa
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fileio.atomic_write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
-    fileio.atomic_write_text(out.with_suffix(".json"), json.dumps(fileio.json_ready(table), indent=2))
+    fileio.atomic_write_text(out.with_suffix(".json"), fileio.dumps(table, sort_keys=False))
     return out

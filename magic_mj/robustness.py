@@ -11,7 +11,6 @@ wheeled model (the transfer check).
 
 from __future__ import annotations
 
-import json
 import pathlib
 from typing import Any
 
@@ -67,7 +66,7 @@ def sweep(
     if out is not None:
         path = pathlib.Path(out)
         _plot(result, path, fidelity)
-        fileio.atomic_write_text(path.with_suffix(".json"), json.dumps(result, indent=2))
+        fileio.atomic_write_text(path.with_suffix(".json"), fileio.dumps(result, sort_keys=False))
         result["files"] = {"plot": str(path), "json": str(path.with_suffix(".json"))}
     return result
 

@@ -126,6 +126,80 @@ def _check_train(cfg) -> None:
     for ok, what in checks:
         if not ok:
             raise config_lib.ConfigError(f"train: {what}")
+    _check_finite(cfg, "train")
+    # Sizes past these overflow int32 indices and counters, or JAX's keys, long before memory.
+    limits = (("num_envs", MAX_ENVS), ("reset_pool_size", MAX_ENVS), ("rollout_len", MAX_ROLLOUT_LEN),
+              ("total_steps", MAX_TOTAL_STEPS), ("teacher_steps", MAX_TOTAL_STEPS), ("seed", 2**32 - 1),
+              ("updates_per_chunk", 100_000), ("detach_gap", MAX_ROLLOUT_LEN), ("log_every", 2**31 - 1),
+              ("checkpoint_every", 2**31 - 1), ("keep_checkpoints", 100_000), ("num_devices", 100_000))  # fmt: skip
+    for name, limit in limits:
+        if getattr(cfg, name) > limit:
+            raise config_lib.ConfigError(f"train: {name} must be <= {limit:,}, got {getattr(cfg, name):,}")
+    if cfg.steps_per_update > 2**31 - 1:
+        raise config_lib.ConfigError(f"train: num_envs x rollout_len = {cfg.steps_per_update:,} env steps an update; "
+                                     f"at most {2**31 - 1:,} (int32 indices)")  # fmt: skip
+    ppo = cfg.ppo
+    for name, limit in (("epochs", 10_000), ("num_minibatches", MAX_ENVS)):
+        if isinstance(getattr(ppo, name, None), int) and getattr(ppo, name) > limit:
+            raise config_lib.ConfigError(f"train: ppo.{name} must be <= {limit:,}, got {getattr(ppo, name):,}")
+
+
+MAX_ENVS = 2**24
+MAX_ROLLOUT_LEN = 1_000_000
+MAX_TOTAL_STEPS = 2**53
+
+
+def _check_finite(cfg, where: str) -> None:
+    """ConfigError naming the first float field of `cfg` (nested configs included) that is NaN or
+    infinite: a config built in Python has not been through `config.coerce`."""
+    import math
+
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            _check_finite(v, f"{where}.{f.name}")
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise config_lib.ConfigError(f"{where}: {f.name} = {v!r}: expected a finite number")
+
+
+def check_fits_memory(exp: Experiment, available: int | None = None) -> None:
+    """ConfigError (one line) when one update's rollout cannot fit: a lower bound of its size
+    (observations and the per-agent step record of num_envs x rollout_len steps, float32) against
+    the memory of the devices it runs on (host RAM on a CPU, the cards' memory on GPUs).
+    `available`: bytes, for tests (default: measured)."""
+    cfg = exp.recipe.train
+    env = exp.env
+    per_step = 4 * env.n_agents * (int(env.obs_size) + 8) + 64  # obs, action, logp, value, reward, masks
+    need = cfg.steps_per_update * per_step
+    if available is None:
+        available = _memory_bytes(cfg.num_devices)
+    if available and need > available:
+        gib = 2**30
+        raise config_lib.ConfigError(
+            f"train: num_envs {cfg.num_envs:,} x rollout_len {cfg.rollout_len:,} on {env.name} needs at least "
+            f"{need / gib:,.1f} GiB for one update's rollout, more than the {available / gib:,.1f} GiB here; "
+            "lower num_envs or rollout_len"
+        )
+
+
+def _memory_bytes(num_devices: int = 0) -> int | None:
+    """Memory the training can use: the devices' (GPU) or the host's RAM (CPU); None if unknown."""
+    import os
+
+    import jax
+
+    devices = jax.local_devices()
+    n = min(num_devices or len(devices), len(devices))
+    if devices[0].platform != "cpu":
+        try:
+            limit = (devices[0].memory_stats() or {}).get("bytes_limit")
+        except Exception:  # a backend without memory_stats
+            limit = None
+        return int(limit) * n if limit else None
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return None
 
 
 def load_recipe_dict(path: str | pathlib.Path) -> dict[str, Any]:
@@ -268,14 +342,28 @@ def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | N
     task / task_overrides evaluate the policy on another task (same observation layout needed).
     """
     run_dir = pathlib.Path(run_dir)
-    exp = assemble(with_task(read_run_recipe(run_dir), task, **task_overrides))
+    own = read_run_recipe(run_dir)
+    try:
+        exp = assemble(with_task(own, task, **task_overrides))
+    except ValueError as e:
+        if task is None or task == own.task or not own.task_overrides:
+            raise
+        raise config_lib.ConfigError(
+            f"{run_dir}: its policy (trained on {own.task}) cannot act on {task} with the run's task overrides "
+            f"({', '.join(k for k, _ in own.task_overrides)}): {' '.join(str(e).split())}"
+        ) from None
     env, policy = exp.env, exp.policy
+    if task is not None or task_overrides:
+        _check_layout(build_env(own), env, run_dir)
     import jax
 
     from magic_mj.learn import checkpoint as ckpt_lib
 
     like = jax.eval_shape(lambda k: policy.init(k, env.n_agents), jax.random.key(0))
     if (run_dir / "params.msgpack").is_file():
+        if step is not None:
+            raise ValueError(f"{run_dir} is an exported policy (one set of parameters, no checkpoints): "
+                             f"drop --step {step}, or give the run directory it was exported from")  # fmt: skip
         params = _read_params(run_dir / "params.msgpack", like)
     else:
         params = ckpt_lib.load_params(run_dir, step, like=like)
@@ -336,6 +424,21 @@ def init_params(exp: Experiment) -> Any:
     return loaded.params
 
 
+def _check_layout(trained, env, where) -> None:
+    """ValueError naming both layouts when `env`'s per-agent observations or actions differ from
+    those of the task the policy was trained on (`trained`): its parameters do not fit `env`."""
+    a, b = trained.action_spec, env.action_spec
+    if trained.obs_size == env.obs_size and a == b:
+        return
+
+    def layout(e, spec):
+        act = f"{spec.kind} actions of shape {spec.shape}" + (f" in [0, {spec.n_actions})" if spec.kind == "discrete" else "")
+        return f"{e.name} ({e.obs_size} observations and {act} per agent)"
+
+    raise ValueError(f"{where}: its policy was trained on {layout(trained, a)} and cannot act on {layout(env, b)}; "
+                     "evaluate on a task with the same observation and action layout")  # fmt: skip
+
+
 def same_shapes(params, like) -> bool:
     """Whether two parameter pytrees hold leaves of the same shapes, in order."""
     import jax
@@ -364,7 +467,7 @@ def _read_params(path: pathlib.Path, like):
 
 def recipe_text(recipe: Recipe) -> str:
     """recipe.json's content for `recipe`."""
-    return json.dumps(fileio.json_ready(recipe.to_dict()), indent=2, sort_keys=True)
+    return fileio.dumps(recipe.to_dict())
 
 
 def write_recipe(run_dir: pathlib.Path, recipe: Recipe) -> None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import pathlib
 from typing import Any
@@ -107,7 +106,7 @@ def select_checkpoint(
     result = {"run": str(run), "out": str(out), "metric": metric, "mode": mode, "episodes": episodes, "validation_seed": seed,
               "min_feasible": min_feasible, "task_overrides": task_overrides or {}, "selected": best,
               "checkpoints": rows}  # fmt: skip
-    fileio.atomic_write_text(out / "selection.json", json.dumps(fileio.json_ready(result), indent=2))
+    fileio.atomic_write_text(out / "selection.json", fileio.dumps(result, sort_keys=False))
     fileio.atomic_write_text(out / "selection.csv", _csv(rows))
     _plot(rows, best, metric, run, out / "selection.png")
     return result

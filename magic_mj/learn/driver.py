@@ -94,6 +94,47 @@ def _fmt(v: float) -> str:
     return "nan" if not math.isfinite(v) else f"{v:.3g}"
 
 
+class NonFiniteError(RuntimeError):
+    """Training produced a non-finite loss, gradient or parameter; the run stops before saving it
+    (its newest checkpoint is the last finite state). The message is one line and names the update."""
+
+
+_FINITE_METRICS = ("loss", "action_loss", "value_loss", "grad_norm")
+"""What every learner logs and a non-finite update spoils (success & co. are NaN, legitimately,
+in a batch where no episode ended)."""
+
+
+def _first_non_finite(metrics: dict[str, np.ndarray], n: int) -> tuple[int, str] | None:
+    """(index in the chunk, metric) of the first update whose loss or gradient norm is not
+    finite, or None: one reduction over the chunk's metrics, already on the host."""
+    names = [k for k in _FINITE_METRICS if k in metrics]
+    if not names:
+        return None
+    bad = ~np.isfinite(np.stack([np.asarray(metrics[k], np.float64).reshape(n) for k in names]))
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad.any(0)))
+    return i, names[int(np.argmax(bad[:, i]))]
+
+
+@jax.jit
+def _all_finite(tree) -> jax.Array:
+    leaves = [jax.numpy.isfinite(x).all() for x in jax.tree.leaves(tree) if jax.numpy.issubdtype(x.dtype, jax.numpy.inexact)]
+    return jax.numpy.all(jax.numpy.stack(leaves)) if leaves else jax.numpy.asarray(True)
+
+
+def window_success(rows: Sequence[dict[str, float]], key: str = "success") -> dict[str, float | None]:
+    """The training success to report: `last`, the newest logged window's (the last row where
+    episodes ended, i.e. where `key` is finite), and `best`, the highest so far, with the update
+    of each; None where no window had one. (Not the mean over rows: early windows would drag it.)"""
+    finite = [r for r in rows if key in r and math.isfinite(r[key])]
+    if not finite:
+        return {"last": None, "last_update": None, "best": None, "best_update": None}
+    best = max(finite, key=lambda r: r[key])
+    return {"last": finite[-1][key], "last_update": int(finite[-1]["update"]), "best": best[key],
+            "best_update": int(best["update"])}  # fmt: skip
+
+
 def run_training(
     config: TrainConfig,
     env: Env,
@@ -177,6 +218,11 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
         return chunk_fns[n]
 
     def save(u, st):
+        if not bool(_all_finite(st.params)):  # once per checkpoint: the save syncs anyway
+            last = ckpt.latest_step()
+            kept = f"the newest checkpoint, update {last}, is the last finite state" if last else "no checkpoint saved"
+            raise NonFiniteError(f"training diverged: the parameters after update {u} are not finite; not saved "
+                                 f"({kept})")  # fmt: skip
         ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": steps})
 
     bar = tqdm(total=total, initial=start, unit="upd", disable=not progress, dynamic_ncols=True)
@@ -194,18 +240,27 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
             metrics = jax.device_get(metrics)
             dt = time.perf_counter() - t0
             train_s += dt
-            for i in range(n):
+            diverged = _first_non_finite(metrics, n)
+            for i in range(n if diverged is None else diverged[0]):
                 steps += int(metrics["batch_env_steps"][i])
                 row = _row(u + i + 1, steps, metrics, i, dt / n, time.perf_counter() - t_start)
                 if (u + i + 1) % config.log_every == 0 or u + i + 1 == total:
                     logger.log(row)
                 for cb in callbacks:
                     stop = (cb(u + i + 1, row) is True) or stop
+            if diverged is not None:
+                i, name = diverged
+                last = ckpt.latest_step()
+                kept = f"the newest checkpoint, update {last}, is the last finite state" if last else "no checkpoint saved"
+                raise NonFiniteError(f"training diverged: {name} is not finite at update {u + i + 1}; stopped without "
+                                     f"saving it ({kept})")  # fmt: skip
             stop = stop or graceful.requested is not None
             u += n
             bar.update(n)
+            won = window_success(logger.rows)
             bar.set_postfix_str(
-                f"success {_fmt(row['success']) if 'success' in row else '-'} "
+                f"success {_fmt(won['last']) if won['last'] is not None else '-'} "
+                f"(best {_fmt(won['best']) if won['best'] is not None else '-'}) "
                 f"steps {_fmt(row.get('steps_taken', math.nan))} return {_fmt(row.get('return', math.nan))} "
                 f"{row['env_sps']:.0f} env-steps/s"
             )
@@ -226,8 +281,9 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
 
 
 def _summary(meta, logger, updates, steps, start, start_steps, stop, compile_s, train_s) -> dict[str, Any]:
-    """summary.json: the run's description, counts and timings, and `final`, the mean of the last
-    10 logged rows of every metric."""
+    """summary.json: the run's description, counts and timings; `final`, the mean of the last
+    10 logged rows of every metric; `last`, the last logged row; `success`, the last window's
+    success and the best so far (`window_success`: what `train` reports)."""
     last = logger.rows[-10:]
     return {
         **meta,
@@ -239,6 +295,8 @@ def _summary(meta, logger, updates, steps, start, start_steps, stop, compile_s, 
         "train_s": train_s,
         "env_sps": (steps - start_steps) / train_s if train_s > 0 else math.nan,
         "final": {k: _nanmean([r[k] for r in last]) for k in (logger.columns or ()) if k not in _BOOKKEEPING},
+        "last": ({k: (v if math.isfinite(v) else None) for k, v in logger.rows[-1].items()} if logger.rows else {}),
+        "success": window_success(logger.rows),
         "files": {
             "csv": "metrics.csv",
             "tensorboard": "tb",

@@ -523,7 +523,7 @@ def run_multitask(
     ckpt = ckpt_lib.Checkpointer(out / "checkpoints", max_to_keep=recipe.train.keep_checkpoints)
     try:
         state, start = _start_state(recipe, fns, ckpt, meta, resume, out)
-        ckpt_lib.atomic_write_text(out / "multitask.json", json.dumps(ckpt_lib.json_ready(recipe.to_dict()), indent=2))
+        ckpt_lib.atomic_write_text(out / "multitask.json", ckpt_lib.dumps(recipe.to_dict()))
         ckpt_lib.atomic_write_text(out / "config.json", ckpt_lib.dumps(meta))
         return _loop(recipe, fns, state, start, out, ckpt, meta, progress, callbacks)
     finally:
