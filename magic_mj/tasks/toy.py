@@ -191,8 +191,12 @@ def make_env(name: str, **kwargs) -> Env:
     (`tol` for toy-continuous only)."""
     if name not in ("toy-comm", "toy-continuous"):
         raise ValueError(f"unknown toy env {name!r}; choose 'toy-comm' or 'toy-continuous'")
-    if name == "toy-comm" and "tol" in kwargs:
-        raise ValueError("toy-comm: unknown config fields ['tol'] (tol is toy-continuous's)")
+    if name == "toy-comm":
+        valid = [k for k in config_lib.valid_keys(ToyConfig) if k != "tol"]  # tol is toy-continuous's
+        unknown = [k for k in kwargs if str(k).replace("-", "_") not in valid]
+        if unknown:
+            note = " (tol is toy-continuous's)" if "tol" in unknown else ""
+            raise config_lib.ConfigError(f"toy-comm: unknown key {unknown[0]!r}{note}; valid keys: {', '.join(valid)}")
     cfg = config_lib.build(ToyConfig, kwargs, where=name)
     if name == "toy-comm":
         env = ToyComm(cfg.n_agents, cfg.min_agents, cfg.max_steps)
