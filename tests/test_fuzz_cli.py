@@ -9,6 +9,7 @@ commands take seconds.
 """
 
 import copy
+import dataclasses
 import json
 import pathlib
 import random
@@ -103,3 +104,140 @@ def test_unparseable_recipe_files_are_one_line(tmp_path, capsys, bad):
     rc = cli.main(["train", "--config", str(tmp_path / "r.toml"), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists(), err
+
+
+# --- the committed recipes, mutated, validated in-process without compiling (issue 37) ----------
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+COMMITTED = sorted(p for p in (ROOT / "train").glob("*.toml") if not p.name.startswith(("mt-", "meta-")))
+HOSTILE = [float("nan"), float("inf"), -float("inf"), 10**12, 2**63, -(2**40), 1e308, -1e-300, 0, -1, 0.5, 1.5,
+           True, "abc", "", None, [], {"x": 1}, [float("nan")], "inf", "NaN", 3]  # fmt: skip
+CLI_KEYS = ("num_envs", "total_steps", "rollout_len", "seed", "lr", "entropy_coef", "gamma", "ppo.epochs",
+            "ppo.num_minibatches", "ppo.clip_eps", "max_grad_norm", "teacher_coef", "checkpoint_every")  # fmt: skip
+CLI_TEXT = ["inf", "-inf", "nan", "NaN", "Infinity", "1e400", "1000000000000", "-3", "0", "1.5", "2", "abc", "", "[1]",
+            "null", "true", "1e-3", "9" * 30]  # fmt: skip
+ONE_LINE_ERRORS = (ValueError, FileNotFoundError, OSError)  # what `magic-mj` turns into one line, rc 2
+
+
+def _mutate_committed(rng: random.Random, d: dict) -> tuple[dict, list[str]]:
+    """A committed recipe table with 1-3 hostile values, and 0-2 `--train-override` strings."""
+    d = copy.deepcopy(d)
+    for _ in range(rng.randint(1, 3)):
+        kind = rng.random()
+        if kind < 0.5:  # a value of the train table (what --num-envs, --lr, ... also set)
+            table = _table(d, "train")
+            key = rng.choice(CLI_KEYS)
+            if "." in key:
+                head, key = key.split(".")
+                table = _table(table, head)
+            table[key] = rng.choice(HOSTILE)
+        elif kind < 0.7:  # a task or policy override
+            table = _table(d, rng.choice(["task_overrides", "policy_overrides"]))
+            key = rng.choice(list(table) + ["max_steps", "n_agents", "hid_size", "dr_mass", "bogus"])
+            table[key] = rng.choice(HOSTILE)
+        elif kind < 0.85:  # a top-level key
+            d[rng.choice(["task", "method", "policy_preset", "init_from", "bogus", "train"])] = rng.choice(HOSTILE)
+        else:
+            path = rng.choice(list(paths(d)))
+            parent = d
+            for k in path[:-1]:
+                parent = parent[k]
+            parent.pop(path[-1], None)
+    overrides = [f"{rng.choice(CLI_KEYS)}={rng.choice(CLI_TEXT)}" for _ in range(rng.choice([0, 0, 1, 2]))]
+    return d, overrides
+
+
+def _table(d: dict, key: str) -> dict:
+    if not isinstance(d.get(key), dict):
+        d[key] = {}
+    return d[key]
+
+
+def _validate(d: dict, overrides: list[str], out: pathlib.Path):
+    """What `magic-mj train --config RECIPE --train-override ... --out OUT` checks before writing."""
+    from magic_mj import rundir
+
+    requested = rundir.merge(d, {"train": rundir.parse_train_overrides(overrides)} if overrides else {})
+    return rundir.plan_training(requested, out)
+
+
+def _strict_json(text: str):
+    def refuse(name):
+        raise AssertionError(f"not strict JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_200_mutations_of_the_committed_recipes_are_accepted_or_refused_in_one_line(tmp_path):
+    """>= 200 hostile mutations (types, signs, NaN/inf, huge values, unknown keys, CLI override
+    strings) of every committed single-task recipe: each is a config the validation accepts (its
+    recipe strict JSON, every number finite) or a one-line error of the kinds `magic-mj` reports
+    with exit status 2; nothing is written either way. Validation only (no compile)."""
+    import math
+
+    tables = {p.name: runs.load_recipe_dict(p) for p in COMMITTED}
+    rng = random.Random(37)
+    accepted, refused, messages = 0, 0, set()
+    for i in range(240):
+        name = rng.choice(sorted(tables))
+        d, overrides = _mutate_committed(rng, tables[name])
+        out = tmp_path / f"run{i}"
+        try:
+            plan = _validate(d, overrides, out)
+        except ONE_LINE_ERRORS as e:
+            text = str(e)
+            assert text and "\n" not in text.strip() and "Traceback" not in text, (name, d, overrides, text)
+            refused += 1
+            messages.add(text.split(":")[0])
+        else:
+            accepted += 1
+            recipe = _strict_json(runs.recipe_text(plan.experiment.recipe))
+            cfg = plan.experiment.recipe.train
+            assert all(math.isfinite(v) for v in _numbers(recipe)), recipe
+            values = [dataclasses.asdict(cfg), dict(plan.experiment.recipe.task_overrides),
+                      dict(plan.experiment.recipe.policy_overrides)]  # fmt: skip
+            assert all(math.isfinite(v) for v in _numbers(values)), values  # not only as JSON writes them
+            assert 1 <= cfg.num_envs <= 2**24 and cfg.num_envs * cfg.rollout_len < 2**31
+        assert not out.exists(), f"case {i} ({name}) wrote {out}"
+    assert refused + accepted >= 200 and accepted >= 20 and refused >= 100, (accepted, refused)
+    assert len(messages) >= 5, messages  # refused for many reasons, not one
+    assert list(tmp_path.iterdir()) == []
+
+
+def _numbers(obj):
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _numbers(v)
+    elif isinstance(obj, list | tuple):
+        for v in obj:
+            yield from _numbers(v)
+    elif isinstance(obj, float):
+        yield obj
+
+
+def test_accepted_mutations_train_one_update_at_toy_scale(tmp_path, capsys):
+    """Two mutations of the toy recipe that the validation accepts really train (one update each,
+    through `magic-mj train`), and end as they promise: rc 0, strict JSON, finite metrics."""
+    rng = random.Random(3715)
+    ran = 0
+    while ran < 2:
+        d = mutate(rng)
+        try:
+            plan = _validate(d, [], tmp_path / "probe")
+        except ONE_LINE_ERRORS:
+            continue
+        cfg = plan.experiment.recipe.train
+        if cfg.learner != "ppo" or plan.experiment.recipe.task != "toy-comm" or cfg.num_envs > 16 or cfg.rollout_len > 16:
+            continue  # toy scale only, and one compile shape per learner family
+        d.setdefault("train", {})["total_steps"] = cfg.num_envs * cfg.rollout_len  # one update
+        path = tmp_path / f"accepted{ran}.json"
+        path.write_text(json.dumps(d))
+        out = tmp_path / f"run{ran}"
+        capsys.readouterr()
+        rc = cli.main(["train", "--config", str(path), "--out", str(out), "--no-progress"])
+        captured = capsys.readouterr()
+        assert rc == 0, captured.err
+        line = _strict_json(captured.out.strip().splitlines()[-1])
+        assert line["updates"] == 1 and line["env_steps"] >= cfg.num_envs * cfg.rollout_len
+        _strict_json((out / "summary.json").read_text())
+        ran += 1
