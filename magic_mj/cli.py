@@ -125,6 +125,7 @@ def cmd_train(a: Train) -> int:
     })  # fmt: skip
     plan = rundir.plan_training(requested, a.out, resume=a.resume, resume_step=a.resume_step)
     init_params = runs.init_params(plan.experiment) if plan.resume_from is None else None
+    _warn_if_long_on_cpu(plan.experiment.recipe.train, a.time_budget)
     from magic_mj.learn import distributed
 
     lock = distributed.is_writer()  # one lock per run directory: its writer's
@@ -141,6 +142,19 @@ def cmd_train(a: Train) -> int:
                  "steps_taken": last.get("steps_taken"), "return": last.get("return"),
                  "stopped_by": summary.get("stopped_by")}))  # fmt: skip
     return 0
+
+
+CPU_STEPS_WARNING = 50_000_000
+"""Env steps past which `train` on a CPU says the run will take days (recipes sized for a GPU)."""
+
+
+def _warn_if_long_on_cpu(cfg, time_budget: float | None) -> None:
+    import jax
+
+    if cfg.total_steps > CPU_STEPS_WARNING and time_budget is None and jax.default_backend() == "cpu":
+        print(f"magic-mj train: note: {cfg.total_steps:,} env steps is a GPU-sized run; on a CPU it takes days "
+              "(10M env steps of soccer-3v2 take ~4 h on one core): cut it with --total-steps or "
+              "--time-budget SECONDS", file=sys.stderr)  # fmt: skip
 
 
 def _run_training(plan, time_budget: float | None, progress: bool, init_params=None) -> dict:

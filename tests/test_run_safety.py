@@ -128,3 +128,14 @@ def test_a_second_trainer_of_a_live_run_is_refused_and_a_stale_lock_is_replaced(
     assert path.read_text().strip() == str(os.getpid()) and rundir.lock_holder(run) is None
     rundir.release_lock(run)
     assert not path.exists()
+
+
+def test_a_gpu_sized_recipe_on_a_cpu_gets_a_note(tmp_path, capsys, stub):
+    rc, _, err = _train(capsys, *TOY, "--out", tmp_path / "long", "--total-steps", 60_000_000)
+    assert rc == 0 and "note: 60,000,000 env steps is a GPU-sized run" in err and "--time-budget" in err, err
+    rc, _, err = _train(capsys, *TOY, "--out", tmp_path / "short")
+    assert rc == 0 and "note" not in err, err
+    rc, _, err = _train(
+        capsys, *TOY, "--out", tmp_path / "budget", "--total-steps", 60_000_000, "--time-budget", 60
+    )
+    assert rc == 0 and "note" not in err, err
