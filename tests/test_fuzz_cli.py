@@ -109,7 +109,11 @@ def test_unparseable_recipe_files_are_one_line(tmp_path, capsys, bad):
 # --- the committed recipes, mutated, validated in-process without compiling (issue 37) ----------
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-COMMITTED = sorted(p for p in (ROOT / "train").glob("*.toml") if not p.name.startswith(("mt-", "meta-")))
+COMMITTED = sorted(
+    p
+    for p in (ROOT / "train").glob("*.toml")
+    if not p.name.startswith(("mt-", "meta-")) and "[[phase]]" not in p.read_text()  # pipelines: tests/learn/test_pipeline.py
+)
 HOSTILE = [float("nan"), float("inf"), -float("inf"), 10**12, 2**63, -(2**40), 1e308, -1e-300, 0, -1, 0.5, 1.5,
            True, "abc", "", None, [], {"x": 1}, [float("nan")], "inf", "NaN", 3]  # fmt: skip
 CLI_KEYS = ("num_envs", "total_steps", "rollout_len", "seed", "lr", "entropy_coef", "gamma", "ppo.epochs",

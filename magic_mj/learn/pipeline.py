@@ -273,40 +273,46 @@ def run_pipeline(pipeline: Pipeline, out: str | pathlib.Path, *, resume: bool = 
         )
         st = {"phase": 0, "elapsed_s": 0.0, "phases": [], "finished": False}
         fileio.atomic_write_text(state_path, json.dumps(st))
-    elapsed0 = float(st["elapsed_s"])
+    from magic_mj import rundir
 
-    def wall() -> float:
-        return elapsed0 + time.perf_counter() - t_call
+    rundir.acquire_lock(out)  # one writer per run directory (a live trainer's pid in train.lock)
+    try:
+        elapsed0 = float(st["elapsed_s"])
 
-    def save_state(**changes) -> None:
-        st.update(changes, elapsed_s=wall())
-        fileio.atomic_write_text(state_path, json.dumps(fileio.json_ready(st)))
+        def wall() -> float:
+            return elapsed0 + time.perf_counter() - t_call
 
-    budget = pipeline.time_budget
-    train_budget = None if budget is None else budget - pipeline.select.reserve_s
-    shares = np.cumsum([p.time_share for p in pipeline.phases])
-    params = None
-    todo = [k for k in range(len(pipeline.phases)) if k >= st["phase"]]
-    # Every phase still to run is built and compiled at once in background threads: the later
-    # phases' compiles overlap the earlier phases' training.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=max(len(todo), 1)) as pool:
-        programs = {k: pool.submit(_prepare, pipeline, k) for k in todo}
-        for k in todo:
-            deadline = (
-                None
-                if train_budget is None
-                else train_budget * (1.0 if k == len(pipeline.phases) - 1 else shares[k])
-            )
-            info, params = _run_phase(pipeline, k, out, params, wall, deadline, resume and k == st["phase"], progress,
-                                      report, programs[k].result())  # fmt: skip
-            st["phases"] = [*st["phases"][:k], info]
-            save_state(phase=k + 1)
-    selection = _select(pipeline, out, progress, report)
-    save_state(finished=True)
-    summary = _summary(pipeline, out, st, selection, wall())
-    fileio.atomic_write_text(out / "summary.json", json.dumps(fileio.json_ready(summary), indent=2))
-    _plot(pipeline, out)
-    return summary
+        def save_state(**changes) -> None:
+            st.update(changes, elapsed_s=wall())
+            fileio.atomic_write_text(state_path, json.dumps(fileio.json_ready(st)))
+
+        budget = pipeline.time_budget
+        train_budget = None if budget is None else budget - pipeline.select.reserve_s
+        shares = np.cumsum([p.time_share for p in pipeline.phases])
+        params = None
+        todo = [k for k in range(len(pipeline.phases)) if k >= st["phase"]]
+        # Every phase still to run is built and compiled at once in background threads: the later
+        # phases' compiles overlap the earlier phases' training.
+        with concurrent.futures.ThreadPoolExecutor(max_workers=max(len(todo), 1)) as pool:
+            programs = {k: pool.submit(_prepare, pipeline, k) for k in todo}
+            for k in todo:
+                deadline = (
+                    None
+                    if train_budget is None
+                    else train_budget * (1.0 if k == len(pipeline.phases) - 1 else shares[k])
+                )
+                info, params = _run_phase(pipeline, k, out, params, wall, deadline, resume and k == st["phase"], progress,
+                                          report, programs[k].result())  # fmt: skip
+                st["phases"] = [*st["phases"][:k], info]
+                save_state(phase=k + 1)
+        selection = _select(pipeline, out, progress, report)
+        save_state(finished=True)
+        summary = _summary(pipeline, out, st, selection, wall())
+        fileio.atomic_write_text(out / "summary.json", json.dumps(fileio.json_ready(summary), indent=2))
+        _plot(pipeline, out)
+        return summary
+    finally:
+        rundir.release_lock(out)
 
 
 def _stack_keys(seeds: Sequence[int]):

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from magic_mj.acting import LinkMaskFn, graph_density, policy_step, tree_where  # noqa: F401  (public here too)
+from magic_mj.acting import LinkMaskFn, graph_density, policy_step, sample_actions, tree_where  # noqa: F401  (public here too)
 from magic_mj.acting import initial_carry as batched_initial_carry
 from magic_mj.policies import heads
 from magic_mj.policies.base import Policy
@@ -217,9 +217,7 @@ def _acting(policy, params, spec, num_envs, link_mask_fn, message_noise, bound):
         out, carry = policy_step(
             policy, params, es.obs, es.alive, carry, pol_keys, link_mask=link, message_noise=message_noise
         )
-        action = jax.vmap(lambda d, kk: heads.sample(spec, d, kk, bound=bound))(
-            out.dist, jax.random.split(k[1], num_envs)
-        )
+        action = sample_actions(spec, out.dist, k[1], bound=bound)  # the one sampler eval acts with too
         log_prob = jax.vmap(lambda d, a: heads.log_prob(spec, d, a, bound=bound))(out.dist, action)
         return out, carry, action, log_prob + out.comm_logp, pol_keys, link
 
