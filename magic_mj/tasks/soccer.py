@@ -64,6 +64,10 @@ The penalties read the poses after each control step, the Robotarium's checks th
 the same sequence of poses, one step apart."""
 
 
+START_TRIES = 64
+"""Draws `SoccerConfig.start_spacing` tries before it keeps the best-spaced one."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SoccerConfig(RobotTaskConfig):
     n_attackers: int = 3
@@ -100,6 +104,11 @@ class SoccerConfig(RobotTaskConfig):
     """m; each episode the attackers, the ball and the field defenders start U(0, advance) further
     towards the goal (clipped at 0.3 m from its line): a start-position curriculum that puts goals
     within reach early in training. 0: the fixed spawn ranges above (evaluate with advance=0)."""
+    start_spacing: float = 0.0
+    """m; > 0: the start is redrawn (up to START_TRIES draws, else the best-spaced one) until every
+    two robots' centres are at least this far apart, so that the Robotarium's initialization
+    (which drives robots to their starts under a barrier keeping them ~0.25 m apart) reaches it.
+    0: the spawn ranges above as they are (robots may start 0.16 m apart)."""
     shaping: tuple[tuple[str, float], ...] = ()
     """(term, scale) pairs from SHAPING_TERMS, e.g. (("ball_progress", 1.0),)."""
 
@@ -119,6 +128,8 @@ class SoccerConfig(RobotTaskConfig):
                 raise ValueError(f"unknown shaping term {name!r}; choose from {SHAPING_TERMS}")
         if not 0 <= self.advance <= 0.5:
             raise ValueError(f"advance must be in [0, 0.5] m, got {self.advance}")
+        if not 0 <= self.start_spacing <= 0.5:
+            raise ValueError(f"start_spacing must be in [0, 0.5] m, got {self.start_spacing}")
         if self.vision_radius is not None and self.vision_radius <= 0:
             raise ValueError(f"vision_radius must be positive or None, got {self.vision_radius}")
 
@@ -178,6 +189,22 @@ class Soccer(RobotTask):
 
     # --- world --------------------------------------------------------------------------------
     def sample_world(self, key):
+        poses, ball = self._draw_world(key)
+        if self.cfg.start_spacing <= 0:
+            return poses, ball, None
+        # Rejection sampling, jit-friendly: START_TRIES draws at once (the first is the draw above,
+        # so a start that already keeps the spacing is unchanged), the first one that keeps it, or
+        # else the best-spaced one.
+        keys = jnp.stack([key] + [jax.random.fold_in(key, 1000 + i) for i in range(START_TRIES - 1)])
+        all_poses, all_balls = jax.vmap(self._draw_world)(keys)
+        xy = all_poses[:, :, :2]
+        d = jnp.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1) + jnp.eye(self.n_robots) * 1e3
+        gap = jnp.min(d, axis=(1, 2))
+        ok = gap >= self.cfg.start_spacing
+        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(gap))
+        return all_poses[pick], all_balls[pick], None
+
+    def _draw_world(self, key):
         c = self.cfg
         k1, k2, k3, k4, k5 = jax.random.split(key, 5)
         na, nd = c.n_attackers, c.n_defenders
@@ -208,7 +235,7 @@ class Soccer(RobotTask):
         poses = jnp.concatenate(poses, axis=0)
         reach = robot.ROBOT_DIAMETER / 2 + c.params.ball_radius + 0.005
         ball = att[0, :2] + reach * jnp.stack([jnp.cos(att[0, 2]), jnp.sin(att[0, 2])])
-        return poses, ball, None
+        return poses, ball
 
     def initial_rule(self, poses, ball, prey):
         att = poses[self._att]
