@@ -10,9 +10,10 @@ from typing import Literal
 
 @dataclasses.dataclass
 class ExportRobotarium:
-    """Write a trained run as a self-contained Robotarium experiment: main.py written as the
-    Robotarium's examples are, the policy's weights (.npz) and its forward pass in numpy, the task's
-    rules with a virtual ball or prey drawn on the figure, and an optional barrier filter."""
+    """Write a trained run as a self-contained Robotarium experiment, exactly the files to upload
+    (flat, .py and .npy): main.py written as the Robotarium's V2 examples are, the policy's weights
+    (.npy) and its forward pass in numpy, the task's rules with a virtual ball or prey drawn on the
+    figure, the barrier filter it was trained with, and a generated experiment_config.py."""
 
     run: str
     """Run directory (or exported policy, e.g. magic_mj/pretrained/soccer-3v2-magic)."""
@@ -20,12 +21,16 @@ class ExportRobotarium:
     """Folder to write the experiment into (created)."""
     step: int | None = None
     """Checkpoint update to export (default: the latest)."""
-    barrier: bool = False
-    """Filter every robot's command through the Robotarium's unicycle barrier certificate."""
+    barrier: Literal["as-trained", "on", "off"] = "as-trained"
+    """Filter every robot's command through the barrier certificate: as the policy was trained (its
+    recipe's safety_filter="cbf": on), or forced on / off."""
     stochastic: bool = False
     """Sample actions from the policy (default: its greedy action)."""
     seed: int = 0
-    """Seed of the episode's start (numpy RNG)."""
+    """Seed of the episode (its start, the policy's draws and the simulator's global RNGs)."""
+    start_spacing: float | None = None
+    """Soccer: m every two robots' starts keep (default: the run's, else 0.4 m, which V2's
+    initialization reaches; 0: off)."""
     profile: str | None = None
     """Robotarium release whose wheel radius, base length and limit threshold the commands
     (magic_mj.feasibility.PROFILES; default: the one the testbed checks by)."""
@@ -34,21 +39,25 @@ class ExportRobotarium:
 def cmd_export_robotarium(a: ExportRobotarium) -> int:
     from magic_mj.robotarium import export
 
-    path = export.export_robotarium(a.run, a.out, step=a.step, barrier=a.barrier, deterministic=not a.stochastic,
-                                    seed=a.seed, profile=a.profile)  # fmt: skip
-    files = sorted(p.name for p in path.iterdir())
-    print(json.dumps({"out": str(path), "files": files}))
+    barrier = {"as-trained": None, "on": True, "off": False}[a.barrier]
+    path = export.export_robotarium(a.run, a.out, step=a.step, barrier=barrier, deterministic=not a.stochastic,
+                                    seed=a.seed, profile=a.profile, start_spacing=a.start_spacing)  # fmt: skip
+    print(export.instructions(path, export.load_config(path)))
+    print(json.dumps({"out": str(path), "files": list(export.EXPORT_FILES)}))
     return 0
 
 
 @dataclasses.dataclass
 class RobotariumCheck:
-    """Run an exported experiment in the packaged Robotarium simulator (headless) and report its
-    boundary / collision / actuator error counts and the task's success next to magic_mj's own
-    evaluation of the same policy (install the simulator: pip install -e ".[robotarium]")."""
+    """Run an exported experiment in the Robotarium simulator V2 (headless, initialization on) and
+    report its boundary / collision / actuator error counts, started episodes and the task's success
+    next to magic_mj's own evaluation of the same policy from the same starts (install the
+    simulator V2 from github.com/robotarium/robotarium_python_simulator, docs/robotarium.md)."""
 
     export: str
     """Folder written by `magic-mj export-robotarium`."""
+    run: str | None = None
+    """The magic_mj run for magic_mj's side (default: the one the export was made from)."""
     episodes: int = 100
     barrier: Literal["as-exported", "on", "off"] = "as-exported"
     """Barrier filter in both runs: as the experiment's config.json says, or forced on / off."""
@@ -59,6 +68,8 @@ class RobotariumCheck:
     """Print the full result as JSON."""
     out: str | None = None
     """Also write the result JSON here."""
+    log: str | None = None
+    """Append each simulator episode's result to this file as a JSON line when it ends."""
 
 
 def cmd_robotarium_check(a: RobotariumCheck) -> int:
@@ -66,7 +77,14 @@ def cmd_robotarium_check(a: RobotariumCheck) -> int:
 
     barrier = {"as-exported": None, "on": True, "off": False}[a.barrier]
     deterministic = {"as-exported": None, "greedy": True, "sampled": False}[a.actions]
+    progress = None
+    if a.log is not None:
+
+        def progress(res, path=a.log):
+            with open(path, "a") as f:
+                f.write(json.dumps({k: v for k, v in res.items() if k not in ("poses", "commands", "replay")}) + "\n")
+
     summary = check.robotarium_check(a.export, a.episodes, barrier=barrier, deterministic=deterministic,
-                                     seed=a.seed, out=a.out)  # fmt: skip
+                                     seed=a.seed, out=a.out, run=a.run, progress=progress)  # fmt: skip
     print(json.dumps(summary, indent=2) if a.json else check.format_table(summary))
     return 0

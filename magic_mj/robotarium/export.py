@@ -2,18 +2,20 @@
 
     export_robotarium("runs/soccer", "robotarium/soccer")      # -> the folder below
 
-The folder holds what the Robotarium needs and nothing of magic_mj, JAX or MuJoCo:
+The folder holds exactly the files to upload to the Robotarium, flat and of the types the testbed
+accepts (`UPLOAD_TYPES`), and nothing of magic_mj, JAX or MuJoCo:
 
 | file | what |
 |---|---|
-| main.py | the experiment, written as the Robotarium's examples are (`template/main.py`) |
+| main.py | the experiment, written as the Robotarium's V2 examples are (`template/main.py`) |
 | numpy_policy.py | the policy's forward pass in numpy (`numpy_policy.py`) |
 | world.py | the task's rules, observations, scripted robots, virtual ball / prey (`world.py`) |
-| barrier.py | the barrier-certificate safety filter (`barrier.py`), used when the config enables it |
-| weights.npz | the policy's parameters, flat `"<module>/<param>"` float32 arrays |
-| config.json | task constants, the policy config, the Robotarium profile, seed, mode, barrier |
-| policy/ | the run's recipe and parameters (magic_mj's own format), for `magic-mj robotarium-check` |
-| README.md | how to run and submit it |
+| barrier.py | the barrier-certificate safety filter the policy was trained with (`barrier.py`) |
+| experiment_config.py | generated: `CONFIG`, task constants, the policy config, the Robotarium profile, the weights' layout, seed, mode, barrier, the run it came from |
+| weights.npy | the policy's parameters, one flat float32 array (`CONFIG["weights"]`: name, shape, offset) |
+
+How to run and upload it is printed (`instructions`), not written. `magic-mj robotarium-check`
+reads magic_mj's side (recipe, parameters) from the run the export names (`CONFIG["source"]`).
 
 Tasks: `soccer-NvM` and `pursuit-N` / `pursuit-evade-N`; methods: every one of
 `magic_mj.policies.METHODS`. A task needing more robots than the Robotarium holds (20), another
@@ -23,9 +25,8 @@ task family, an unknown method or a run without parameters is refused with a one
 from __future__ import annotations
 
 import dataclasses
-import io
-import json
 import pathlib
+import pprint
 import re
 import shutil
 
@@ -37,6 +38,15 @@ MAX_ROBOTS = 20
 """Robots the real Robotarium testbed can run at once (its guide, shared/research/robots.md A.1)."""
 SUPPORTED_METHODS = ("magic", "nocomm", "commnet", "ic3net", "tarmac", "gacomm")
 TEMPLATE_FILES = ("main.py", "numpy_policy.py", "world.py", "barrier.py")
+CONFIG_MODULE = "experiment_config.py"
+WEIGHTS_FILE = "weights.npy"
+EXPORT_FILES = (*TEMPLATE_FILES, CONFIG_MODULE, WEIGHTS_FILE)
+"""Every file an export writes (and all it writes)."""
+UPLOAD_TYPES = (".py", ".npy", ".mat", ".m", ".mexa64", ".jpg", ".jpeg", ".png", ".gif", ".tiff", ".bmp")
+"""File types the Robotarium testbed accepts, in a flat folder (shared/robotarium-v2/ORIGIN.md)."""
+EXPORT_START_SPACING = 0.4
+"""m, the soccer export's start-spacing rule (`SoccerConfig.start_spacing`) when the run has none:
+every start V2's initialization reaches (docs/results/robotarium.md: 400 of 400 seeds)."""
 BALL_ROBOT_RESTITUTION = 0.0
 """Normal restitution of ball-hull contacts in the virtual ball. Measured in C MuJoCo on the soccer
 scene (a robot at 0.2 m/s meets a resting ball: it leaves at 0.21 m/s and is then pushed at the
@@ -148,6 +158,7 @@ def task_config(env) -> dict:
         out["family"] = "soccer"
         out["soccer"] = {k: _plain(getattr(c, k)) for k in keys}
         out["soccer"]["advance"] = float(getattr(c, "advance", 0.0))
+        out["soccer"]["start_spacing"] = float(getattr(c, "start_spacing", 0.0))
         out["ball"] = {
             "radius": p.ball_radius, "mass": p.ball_mass, "damping": p.ball_damping, "substeps": BALL_SUBSTEPS,
             "robot_restitution": BALL_ROBOT_RESTITUTION, "wall_restitution": BALL_WALL_RESTITUTION,
@@ -193,72 +204,119 @@ def export_robotarium(
     out: str | pathlib.Path,
     *,
     step: int | None = None,
-    barrier: bool = False,
+    barrier: bool | None = None,
     deterministic: bool = True,
     seed: int = 0,
     profile: str | None = None,
+    start_spacing: float | None = None,
 ) -> pathlib.Path:
-    """Write the Robotarium experiment of `run` (a run directory or exported policy) into `out`.
+    """Write the Robotarium experiment of `run` (a run directory or exported policy) into `out`:
+    exactly `EXPORT_FILES` (a file of another name already there is left alone).
 
-    barrier: run the barrier certificate in the experiment; deterministic: greedy actions (else
-    sampled); seed: the episode's start (numpy RNG); profile: the Robotarium release whose
-    constants convert wheel speeds to (v, w) (default `feasibility.DEFAULT_PROFILE`).
+    barrier: run the barrier certificate in the experiment (None: as the policy was trained, the
+    run's `safety_filter="cbf"`), with the training env's certificate settings; deterministic:
+    greedy actions (else sampled); seed: the episode's (every RNG of the run); profile: the
+    Robotarium release whose constants convert wheel speeds to (v, w) (default
+    `feasibility.DEFAULT_PROFILE`); start_spacing: soccer's start-spacing rule in m (None: the
+    run's, or `EXPORT_START_SPACING` where it has none; 0: off).
     """
-    from flax import serialization
-
     from magic_mj import runs
     from magic_mj.learn import checkpoint as ckpt_lib
     from magic_mj.robotarium import numpy_policy
 
     run_dir = pathlib.Path(run)
     recipe = _check_recipe(run_dir)
+    if start_spacing is not None and not 0 <= start_spacing <= 0.5:
+        raise ExportError(f"start spacing must be in [0, 0.5] m, got {start_spacing}")
     try:
         loaded = runs.load_run(run_dir, step)
     except (FileNotFoundError, ckpt_lib.CheckpointError) as e:
         raise ExportError(f"run {str(run_dir)!r}: cannot read its parameters ({e})") from e
+    env_cfg = loaded.env.cfg
+    trained_barrier = env_cfg.safety_filter == "cbf"
+    barrier = trained_barrier if barrier is None else bool(barrier)
     ra = profile_constants(profile)
-    bcfg = dataclasses.replace(safety.default_config(), boundary=tuple(ra["boundary"]))
+    bcfg = safety.barrier_config(env_cfg.barrier)
+    task = task_config(loaded.env)
+    overrides = {}
+    if task["family"] == "soccer":
+        spacing = start_spacing if start_spacing is not None else (task["soccer"]["start_spacing"] or EXPORT_START_SPACING)
+        task["soccer"]["start_spacing"] = float(spacing)
+        overrides["start_spacing"] = float(spacing)
+    weights = numpy_policy.flatten_params(loaded.params)
+    layout, offset = [], 0
+    for name, arr in weights.items():
+        layout.append([name, list(arr.shape), offset])
+        offset += int(arr.size)
+    flat = np.concatenate([a.reshape(-1) for a in weights.values()]).astype(np.float32)
     config = {
-        "format": 1,
-        "task": task_config(loaded.env),
+        "format": 2,
+        "task": task,
         "action": action_config(loaded.env),
         "policy": policy_config(recipe, loaded.policy, loaded.env),
         "robotarium": ra,
+        "weights": layout,
         "run": {"seed": int(seed), "deterministic": bool(deterministic),
-                "barrier": {"enabled": bool(barrier), "config": bcfg.to_dict()}},  # fmt: skip
-        "source": {"run": str(run_dir), "task": recipe.task, "method": recipe.method},
+                "barrier": {"enabled": bool(barrier), "trained_with": bool(trained_barrier), "config": bcfg.to_dict()}},  # fmt: skip
+        "source": {"run": str(run_dir.resolve()), "step": step, "task": recipe.task, "method": recipe.method,
+                   "task_overrides": overrides},  # fmt: skip
     }
     dest = ckpt_lib.ensure_writable_dir(out)
-    weights = numpy_policy.flatten_params(loaded.params)
-    buf = io.BytesIO()
-    np.savez(buf, **weights)
-    ckpt_lib.atomic_write_bytes(dest / "weights.npz", buf.getvalue())
-    ckpt_lib.atomic_write_text(dest / "config.json", json.dumps(config, indent=2))
+    for name in ("weights.npz", "config.json", "README.md"):  # what format 1 exports wrote, refused by the testbed
+        (dest / name).unlink(missing_ok=True)
+    shutil.rmtree(dest / "policy", ignore_errors=True)
+    buf = _npy_bytes(flat)
+    ckpt_lib.atomic_write_bytes(dest / WEIGHTS_FILE, buf)
+    ckpt_lib.atomic_write_text(dest / CONFIG_MODULE, config_module(config))
     here = pathlib.Path(__file__).parent
     for name in TEMPLATE_FILES:
         src = here / "template" / name if name == "main.py" else here / name
         ckpt_lib.atomic_write_text(dest / name, src.read_text())
-    policy_dir = ckpt_lib.ensure_writable_dir(dest / "policy")
-    runs.write_recipe(policy_dir, loaded.recipe)
-    ckpt_lib.atomic_write_bytes(policy_dir / "params.msgpack", serialization.to_bytes(loaded.params))
-    ckpt_lib.atomic_write_text(dest / "README.md", _readme(config))
     shutil.rmtree(dest / "__pycache__", ignore_errors=True)
     return dest
 
 
-def _readme(config: dict) -> str:
+def _npy_bytes(arr: np.ndarray) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()
+
+
+def config_module(config: dict) -> str:
+    """The generated experiment_config.py: `CONFIG`, a Python literal of `config`."""
+    src = config["source"]
+    return (
+        f'"""The exported experiment\'s settings (generated by `magic-mj export-robotarium` from {src["run"]}).\n\n'
+        'main.py reads CONFIG; edit "run" to change the seed, greedy or sampled actions, or the barrier."""\n\n'
+        f"CONFIG = {pprint.pformat(config, width=110, sort_dicts=False)}\n"
+    )
+
+
+def load_config(export_dir: str | pathlib.Path) -> dict:
+    """CONFIG of an exported folder, read without importing anything else of it."""
+    import ast
+
+    path = pathlib.Path(export_dir) / CONFIG_MODULE
+    tree = ast.parse(path.read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "CONFIG" for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise ValueError(f"{str(path)!r} has no CONFIG")
+
+
+def instructions(dest: pathlib.Path, config: dict) -> str:
+    """How to run and upload the export (printed by the command; the testbed takes no README)."""
     t, p = config["task"], config["policy"]
     n = t["n_robots"]
-    return f"""# {t['name']} ({p['method']}) on the Robotarium
-
-Exported by `magic-mj export-robotarium` from `{config['source']['run']}`.
-
-- Robots: {n} (create the experiment with {n} robots); {len([a for a in t['agent_robot'] if a >= 0])} driven by the policy.
-- Duration: at most {t['max_steps'] * t['decision_every']} iterations of 0.033 s ({t['max_steps'] * t['decision_every'] * 0.033:.1f} s).
-- Files to upload: main.py (the main file), numpy_policy.py, world.py, barrier.py, config.json, weights.npz.
-- Needs: numpy, matplotlib and the Robotarium simulator (`rps`); nothing else.
-- Run locally: `pip install robotarium-python-simulator==0.0.0 cvxopt scipy matplotlib numpy`, then `python main.py`.
-- Settings in config.json, "run": seed, deterministic (greedy actions), barrier.enabled (the
-  Robotarium's unicycle barrier certificate on every robot's command).
-- Check against magic_mj's own evaluation: `magic-mj robotarium-check --export <this folder> --episodes 100`.
-"""
+    iters = t["max_steps"] * t["decision_every"]
+    files = " ".join(EXPORT_FILES)
+    return f"""{t['name']} ({p['method']}) exported to {dest} for the Robotarium (simulator API V2).
+- Upload: {files} (flat; main.py is the main file), {n} robots.
+- Duration: at most {iters} iterations of 0.033 s ({iters * 0.033:.1f} s) after the initialization.
+- Run locally: install the Robotarium simulator V2 from its repository (git clone
+  https://github.com/robotarium/robotarium_python_simulator && pip install ./robotarium_python_simulator),
+  then `python main.py` in {dest} (`--fast`, `--no-figure`, `--seed N`, `--max-iterations N`).
+- Settings: experiment_config.py, CONFIG["run"]: seed, deterministic, barrier.enabled ({'on' if config['run']['barrier']['enabled'] else 'off'}).
+- Check against magic_mj's own evaluation: magic-mj robotarium-check --export {dest} --episodes 100"""

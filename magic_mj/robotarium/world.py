@@ -45,6 +45,18 @@ def make(cfg: dict):
 # --- geometry and the robots' own helpers (magic_mj.tasks.robot_task, magic_mj.controllers) -------
 
 
+START_TRIES = 64
+"""Draws a spacing rule tries before it keeps the best-spaced one (`magic_mj.tasks.soccer`)."""
+
+
+def min_gap(poses) -> float:
+    """Smallest distance between two robot centres of poses [n, 3] (inf for one robot)."""
+    xy = np.asarray(poses, np.float64)[:, :2]
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    d[np.diag_indices(len(xy))] = np.inf
+    return float(d.min()) if len(xy) > 1 else math.inf
+
+
 def wrap(a):
     return np.arctan2(np.sin(a), np.cos(a))
 
@@ -138,6 +150,10 @@ class World:
     def learner_wheels(self, cmd):
         return cmd
 
+    def start(self, poses) -> None:
+        """The episode starts with the robots at `poses` [n, 3], where the Robotarium's
+        initialization left them (soccer puts its ball in front of attacker 0 there)."""
+
     def metrics(self) -> dict:
         return {"success": float(self.success)}
 
@@ -169,6 +185,24 @@ class Soccer(World):
         self.patches = {}
 
     def reset(self, rng):
+        """The episode's intended start poses [n, 3] (the task's spawn distribution, redrawn until
+        `start_spacing` holds, as `Soccer.sample_world`), with the ball placed in front of
+        attacker 0 (`place_ball`; call it again with the poses the robots reach)."""
+        spacing = float(self.s.get("start_spacing", 0.0))
+        poses = self._draw(rng)
+        if spacing > 0:
+            best, best_gap = poses, min_gap(poses)
+            for _ in range(START_TRIES - 1):
+                if best_gap >= spacing:
+                    break
+                poses = self._draw(rng)
+                if min_gap(poses) > best_gap:
+                    best, best_gap = poses, min_gap(poses)
+            poses = best
+        self.place_ball(poses)
+        return poses
+
+    def _draw(self, rng):
         s = self.s
         na, nd = s["n_attackers"], s["n_defenders"]
         shift = rng.uniform(0.0, s.get("advance", 0.0)) if s.get("advance", 0.0) > 0 else 0.0  # the curriculum
@@ -187,15 +221,25 @@ class Soccer(World):
             dy = dlanes[:-1] + rng.uniform(0.2, 0.8, size=nf) * (dlanes[1:] - dlanes[:-1])
             dx = np.minimum(rng.uniform(*s["defender_x"], size=nf) + shift, self.goal_x - 0.3)
             poses.append(np.stack([dx, dy, np.full(nf, np.pi)], axis=1))
-        poses = np.concatenate(poses, axis=0)
+        return np.concatenate(poses, axis=0)
+
+    def place_ball(self, poses):
+        """Put the ball just in front of attacker 0 at `poses` [n, 3] (as the task's spawn does) and
+        reset the rules' state: call it with the poses the robots actually start from."""
+        s = self.s
+        att = np.asarray(poses, np.float64)[self.att]
         reach = self.radius + self.b["radius"] + 0.005
         self.ball = att[0, :2] + reach * np.array([np.cos(att[0, 2]), np.sin(att[0, 2])])
+        self.ball_start = self.ball.tolist()
         self.ball_v = np.zeros(2)
         self.hist = np.broadcast_to(self.ball, (s["defender_delay"] + 1, 2)).copy()
         self.defender_touch, self.still, self.outcome = 0, 0, 0
         self.touched, self.att_touch = False, False
         self.done, self.success = False, False
-        return poses
+        return self.ball.copy()
+
+    def start(self, poses) -> None:
+        self.place_ball(poses)
 
     # --- scripted defenders (Soccer.scripted_wheels) -------------------------------------------
     def scripted_wheels(self, poses):
