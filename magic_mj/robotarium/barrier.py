@@ -134,8 +134,13 @@ def solve_qp(xp, fori, a, b, u_hat, iterations: int):
     a: [m, k] (unit rows), b: [m], u_hat: [k] -> u [k]. The dual of the QP is
     max_{l >= 0} -1/4 l'Ql + l'(a u_hat - b), Q = a a', and u = u_hat - a'l/2.
     """
-    q = a @ a.T
     r = a @ u_hat - b
+    if xp is np and not np.any(r > 0):
+        # u_hat is feasible, so it is the solution; the iterations below would return it exactly
+        # (the dual starts at 0 and its gradient -r keeps it there). numpy only: under jit the
+        # shapes and the work are fixed.
+        return u_hat
+    q = a @ a.T
     # Lipschitz constant of the dual gradient, Q/2, from power iterations (+10% margin), started
     # from a fixed pseudo-random vector (a constant one can be orthogonal to the top eigenvector).
     m = q.shape[0]
@@ -148,6 +153,8 @@ def solve_qp(xp, fori, a, b, u_hat, iterations: int):
     v = fori(20, power, v)
     lip = 0.5 * 1.1 * xp.maximum(v @ (q @ v), 1e-6)
     step = 1.0 / lip
+    if xp is np:
+        return _solve_qp_numpy(a, q, r, u_hat, step, iterations)
 
     def body(_, carry):
         lam, y, t = carry
@@ -164,6 +171,24 @@ def solve_qp(xp, fori, a, b, u_hat, iterations: int):
     lam, _, _ = fori(iterations, body, (lam0, lam0, xp.ones(())))
     u = u_hat - 0.5 * (a.T @ lam)
     return xp.where(xp.isfinite(u), u, u_hat)
+
+
+def _solve_qp_numpy(a, q, r, u_hat, step, iterations: int):
+    """`solve_qp`'s iterations in numpy with Python scalars for the momentum: the same arithmetic
+    in the same order (the same result to the bit), without the 0-d array overhead per iteration."""
+    lam = np.zeros(q.shape[0])
+    y, t = lam, 1.0
+    for _ in range(iterations):
+        grad = r - 0.5 * (q @ y)
+        lam_new = np.maximum(y + step * grad, 0.0)
+        t_new = float(0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t)))
+        if np.sum((lam_new - lam) * grad) < 0.0:  # restart
+            y, t = lam_new + 0.0 * (lam_new - lam), 1.0
+        else:
+            y, t = lam_new + ((t - 1.0) / t_new) * (lam_new - lam), t_new
+        lam = lam_new
+    u = u_hat - 0.5 * (a.T @ lam)
+    return np.where(np.isfinite(u), u, u_hat)
 
 
 def filter_unicycle(xp, fori, cfg: BarrierConfig, poses, dxu, fixed=None):

@@ -455,6 +455,17 @@ def magic_mj_counts(poses: np.ndarray, commands: np.ndarray, profile: str = SIMU
     v, w = commands[..., 0], commands[..., 1]
     length, r = prof.base_length, prof.wheel_radius
     wheels = np.stack([(2 * v - length * w) / (2 * r), (2 * v + length * w) / (2 * r)], axis=-1)
+    poses = np.asarray(poses, np.float64)
+    if prof.boundary_count == "iteration" and prof.collision_count == "pair" and poses.shape[0]:
+        # Sums over iterations: pad to a power of two with iterations no check fires on (robots
+        # still, far apart, inside the arena), so that a few shapes compile, not one per length.
+        t_len, n = poses.shape[:2]
+        pad = max(64, 1 << (t_len - 1).bit_length()) - t_len
+        cols = math.ceil(math.sqrt(n))
+        grid = np.array([[-1.2 + 2.4 * (i % cols) / max(cols - 1, 1), -0.75 + 1.5 * (i // cols) / max(cols - 1, 1), 0.0]
+                         for i in range(n)])  # fmt: skip
+        poses = np.concatenate([poses, np.broadcast_to(grid, (pad, n, 3))])
+        wheels = np.concatenate([wheels, np.zeros((pad, n, 2))])
     with jax.enable_x64(True):
-        counts = feasibility.trajectory_counts(np.asarray(poses, np.float64), wheels, profile=prof)
+        counts = feasibility.trajectory_counts(poses, wheels, profile=prof)
         return {short: int(round(float(counts[mj_key]))) for _, short, mj_key in KEYS}

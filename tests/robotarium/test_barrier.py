@@ -19,18 +19,32 @@ def _clustered(rng, n):
     return poses, dxu
 
 
-def test_numpy_filter_is_the_robotarium_certificate():
-    bc = pytest.importorskip("rps.utilities.barrier_certificates")
+def test_numpy_filter_is_the_robotarium_certificate(rps_v2):
+    """barrier.py is the certificate the policies were trained with: the Robotarium's V1
+    `create_unicycle_barrier_certificate_with_boundary` with its defaults (gain 100, projection
+    0.05 m, the projected points kept 0.12 + 0.05 m apart, commands scaled to 0.2 m/s first). V2's
+    `create_uni_barrier_certificate_with_boundary` solves the same QP when its safety radius is set
+    so that its projected points keep the same distance (V2 adds 2 x the projection distance: 0.07
+    + 0.10) and its velocity polygon is out of reach (commands within 0.2 m/s)."""
+    import importlib
+
+    bc = importlib.import_module("rps.utilities.barrier_certificates")
     from cvxopt.solvers import options
 
     saved = dict(options)
     options.update(reltol=1e-10, abstol=1e-10, feastol=1e-10, maxiters=200)  # the exact QP solution
     try:
-        theirs = bc.create_unicycle_barrier_certificate_with_boundary()
+        cfg = barrier.BarrierConfig()
+        theirs = bc.create_uni_barrier_certificate_with_boundary(
+            safety_radius=cfg.safety_radius - cfg.projection_distance, barrier_gain=cfg.barrier_gain,
+            projection_distance=cfg.projection_distance, velocity_magnitude_limit=100.0,
+        )  # fmt: skip
         rng = np.random.default_rng(0)
         changed = 0
         for _ in range(60):
             poses, dxu = _clustered(rng, int(rng.integers(2, 7)))
+            dxu[:, 0] *= 0.5  # projected-point speeds within 0.2 m/s (|v| <= 0.1, |w| <= 2): no scaling
+            dxu[:, 1] *= 0.5
             want = theirs(dxu.T.copy(), poses.T.copy()).T
             got = barrier.filter_unicycle(*NP, barrier.BarrierConfig(), poses, dxu)
             np.testing.assert_allclose(got[:, 0], want[:, 0], atol=1e-4)  # v, m/s

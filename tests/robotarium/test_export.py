@@ -27,9 +27,9 @@ def accepted_types() -> set[str]:
     if not ORIGIN.is_file():
         pytest.skip(f"no {ORIGIN}")
     text = " ".join(ORIGIN.read_text().split())
-    listed = re.search(r"flat set of files \(no folders\) of types ((?:\.\w+ )+)", text)
+    listed = re.search(r"flat set of files \(no folders\) of types ([^;]+);", text)
     assert listed, "ORIGIN.md no longer lists the accepted types where this test reads them"
-    return set(listed[1].split())
+    return set(re.findall(r"\.\w+", listed[1]))
 
 
 def test_export_is_flat_and_of_accepted_types_only(exported):
