@@ -18,7 +18,7 @@ from magic_mj import cli, runs
 from magic_mj.robotarium import export
 
 ALLOWED_IMPORTS = {"numpy", "scipy", "matplotlib", "cvxopt", "rps", "json", "os", "sys", "math", "dataclasses",
-                   "__future__", "argparse", "random", "barrier", "numpy_policy", "world", "experiment_config"}  # fmt: skip
+                   "__future__", "argparse", "random", "itertools", "barrier", "numpy_policy", "world", "experiment_config"}  # fmt: skip
 ORIGIN = pathlib.Path(__file__).resolve().parents[2].parent / "shared" / "robotarium-v2" / "ORIGIN.md"
 
 
@@ -110,7 +110,7 @@ def test_exported_main_runs_unmodified_in_the_v2_simulator(exported, rps_v2, tmp
     proc = subprocess.run([sys.executable, "-c", BLOCKER, *args], cwd=folder, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "At initial conditions... Starting Experiment" in proc.stdout
-    assert "your script will run on the Robotarium!" in proc.stdout, proc.stdout[-2000:]
+    assert "script will run on the Robotarium!" in proc.stdout, proc.stdout[-2000:]  # V2 debug()'s verdict
     assert "Errors detected" not in proc.stdout
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["iterations"] >= 3 and result["decisions"] >= 1 and result["init_iterations"] > 0
@@ -118,7 +118,8 @@ def test_exported_main_runs_unmodified_in_the_v2_simulator(exported, rps_v2, tmp
     assert result["errors"] == {"robots_outside_boundaries": 0, "robots_too_close": 0, "exceeded_actuator_limits": 0}
     # The ball starts in front of attacker 0 where the initialization left it, not where it was sent.
     start, intended = np.array(result["start"]), np.array(result["intended_start"])
-    reach = 0.055 + 0.025 + 0.005
+    task = export.load_config(exported)["task"]
+    reach = task["robot"]["diameter"] / 2 + task["ball"]["radius"] + 0.005
     want = start[0, :2] + reach * np.array([np.cos(start[0, 2]), np.sin(start[0, 2])])
     assert np.allclose(result["ball_start"], want) and not np.allclose(start, intended)
     assert np.all(np.linalg.norm(start[:, :2] - intended[:, :2], axis=1) <= 0.05)
@@ -174,7 +175,9 @@ def test_nothing_names_the_v1_api():
     here = pathlib.Path(export.__file__).parent
     text = (here / "template" / "main.py").read_text()
     assert "call_at_scripts_end" not in text and "r.debug()" in text
-    for key in ('"boundary"', '"collision"', '"actuator"'):
+    for key in ("robots_outside_boundaries", "robots_too_close", "exceeded_actuator_limits"):
+        assert f'"{key}"' in text
+    for key in ('"collision"', '"actuator"', "errors.get(\"boundary\""):  # V1's keys
         assert key not in text
 
 
