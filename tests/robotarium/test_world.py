@@ -123,6 +123,30 @@ def test_spawns_follow_the_task_distributions(soccer):
     assert gaps.min() > 0.11  # no start is a collision (robotarium-check relies on it)
 
 
+def _min_gaps(starts):
+    gaps = np.linalg.norm(starts[:, :, None, :2] - starts[:, None, :, :2], axis=-1) + 9 * np.eye(starts.shape[1])
+    return gaps.min(axis=(1, 2))
+
+
+def test_start_spacing_keeps_robots_apart_in_both_spawns(soccer):
+    """SoccerConfig.start_spacing (the export's 0.4 m): every start keeps it, in MJX and in the
+    exported world; a start that already kept it is the same draw as without the rule."""
+    env, _ = soccer
+    spaced = magic_mj.make("soccer-3v2", kind="discrete", start_spacing=0.4)
+    keys = jax.random.split(jax.random.key(1), 64)
+    plain = np.asarray(jax.vmap(lambda k: env.robot_poses(env.reset(k)))(keys))
+    ruled = np.asarray(jax.vmap(lambda k: spaced.robot_poses(spaced.reset(k)))(keys))
+    assert _min_gaps(ruled).min() >= 0.4 - 1e-6
+    kept = _min_gaps(plain) >= 0.4
+    assert 0 < kept.sum() < len(keys)  # the rule redrew some starts and left the others
+    np.testing.assert_array_equal(ruled[kept], plain[kept])
+    w = world.make(export.task_config(spaced))
+    starts = np.stack([w.reset(np.random.default_rng(s)) for s in range(100)])
+    assert _min_gaps(starts).min() >= 0.4
+    with pytest.raises(ValueError, match="start_spacing"):
+        magic_mj.make("soccer-3v2", start_spacing=0.6)
+
+
 def test_pursuit_starts_are_apart_and_inside():
     env = magic_mj.make("pursuit-5", kind="discrete")
     w = world.make(export.task_config(env))
