@@ -1,7 +1,9 @@
 """A control-barrier-function safety filter: the Robotarium's unicycle barrier certificate.
 
 This computes what `rps.utilities.barrier_certificates.create_unicycle_barrier_certificate_with_
-boundary` (Robotarium Python simulator, the packaged 0.0.0 and a36625d) computes, on wheel speeds:
+boundary` (Robotarium Python simulator V1: the registry's 0.0.0 and a36625d) computes, on wheel speeds, the
+certificate the barrier policies here were trained with (V2's `create_uni_barrier_certificate_with_
+boundary` solves the same QP with safety_radius 0.07 m and its velocity polygon out of reach):
 
 1. wheels [n, 2] -> unicycle (v, w) -> the single-integrator velocity of a point `projection_
    distance` ahead of each robot (`create_uni_to_si_dynamics`): u = [c v - d s w, s v + d c w];
@@ -35,7 +37,7 @@ BOUNDARY = (-1.6, 1.6, -1.0, 1.0)
 @dataclasses.dataclass(frozen=True)
 class BarrierConfig:
     """Parameters of the certificate; defaults are `create_unicycle_barrier_certificate_with_
-    boundary`'s (packaged simulator 0.0.0)."""
+    boundary`'s (simulator V1, 0.0.0), what the policies were trained with."""
 
     barrier_gain: float = 100.0
     """1/(m^4 s), gain of the cubic class-K term gain * h^3."""

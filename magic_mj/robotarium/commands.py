@@ -60,7 +60,7 @@ class RobotariumCheck:
     """The magic_mj run for magic_mj's side (default: the one the export was made from)."""
     episodes: int = 100
     barrier: Literal["as-exported", "on", "off"] = "as-exported"
-    """Barrier filter in both runs: as the experiment's config.json says, or forced on / off."""
+    """Barrier filter in both runs: as the experiment's experiment_config.py says, or forced on / off."""
     actions: Literal["as-exported", "greedy", "sampled"] = "as-exported"
     seed: int = 0
     """First episode's seed (episode k uses seed + k)."""

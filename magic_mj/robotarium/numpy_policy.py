@@ -400,7 +400,7 @@ def sample_categorical(logits, rng):
 
 
 def flatten_params(tree, prefix: str = "") -> dict:
-    """A nested dict of arrays -> {"a/b/c": array} (the layout of the exported weights.npz)."""
+    """A nested dict of arrays -> {"a/b/c": array} (the exported weights.npy holds them flat, CONFIG["weights"] their layout)."""
     out = {}
     for k, v in tree.items():
         key = f"{prefix}/{k}" if prefix else str(k)

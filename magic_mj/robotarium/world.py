@@ -33,7 +33,7 @@ import numpy as np
 
 
 def make(cfg: dict):
-    """The world of an exported task config (`config.json`'s "task")."""
+    """The world of an exported task config (`experiment_config.CONFIG["task"]`)."""
     family = cfg["family"]
     if family == "soccer":
         return Soccer(cfg)
