@@ -45,18 +45,6 @@ VARIANTS = {
 }
 
 
-def _time(fn, *args, repeats: int = 3) -> tuple[float, float]:
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return first, float(np.median(times))
-
-
 def _experiment(variant: str, num_envs: int, task_extra=None, **train):
     v = VARIANTS[variant]
     safety.LOOP_UNROLL = v["unroll"]
@@ -77,9 +65,8 @@ def physics(variant, batch, steps=40):
     return {"control_steps_per_s": r.control_steps_per_s, "compile_s": r.compile_s}
 
 
-def task(variant, batch, steps=20):
-    exp = _experiment(variant, batch)
-    env = exp.env
+def _env_steps(env, batch, steps) -> tuple[float, float]:
+    """(compile + first call s, median s) of `steps` batched env steps with random actions."""
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
 
     @jax.jit
@@ -89,7 +76,11 @@ def task(variant, batch, steps=20):
 
         return jax.lax.scan(body, s, jax.random.split(key, steps))[0]
 
-    first, dt = _time(loop, states, jax.random.key(1))
+    return bench.time_call(loop, states, jax.random.key(1))
+
+
+def task(variant, batch, steps=20):
+    first, dt = _env_steps(_experiment(variant, batch).env, batch, steps)
     return {
         "env_steps_per_s": batch * steps / dt,
         "ms_per_env_step": 1e3 * dt / steps,
@@ -101,17 +92,7 @@ def parts(variant, batch=256, steps=20):
     """ms per env step of: the env step without the barrier, with it, and the policy forward."""
     out = {}
     for name, filt in (("env_no_barrier", "none"), ("env_barrier", "cbf")):
-        env = _experiment(variant, batch, {"safety_filter": filt}).env
-        states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
-
-        @jax.jit
-        def loop(s, key, env=env):
-            def body(s, k):
-                return jax.vmap(env.step)(s, acting.random_actions(env, k, batch)), None
-
-            return jax.lax.scan(body, s, jax.random.split(key, steps))[0]
-
-        _, dt = _time(loop, states, jax.random.key(1))
+        _, dt = _env_steps(_experiment(variant, batch, {"safety_filter": filt}).env, batch, steps)
         out[f"{name}_ms"] = 1e3 * dt / steps
     exp = _experiment(variant, batch)
     env, policy = exp.env, exp.policy
@@ -127,7 +108,7 @@ def parts(variant, batch=256, steps=20):
 
         return jax.lax.scan(body, carry, jax.random.split(key, steps))
 
-    _, dt = _time(pol, carry0, jax.random.key(2))
+    _, dt = bench.time_call(pol, carry0, jax.random.key(2))
     out["policy_forward_ms"] = 1e3 * dt / steps
     return out
 
@@ -142,7 +123,7 @@ def rollout(variant, batch, steps=32):
     )
     fn = jax.jit(lambda rs, k: rollout_lib.rollout(env, policy, params, rs, k, steps,
                                                    bootstrap_truncation=cfg.resolved_truncation == "bootstrap")[1].reward)  # fmt: skip
-    first, dt = _time(fn, rs, jax.random.key(1))
+    first, dt = bench.time_call(fn, rs, jax.random.key(1))
     return {
         "ms_per_env_step": 1e3 * dt / steps,
         "env_steps_per_s": batch * steps / dt,

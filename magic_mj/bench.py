@@ -44,7 +44,7 @@ def _device() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', str(d))}"
 
 
-def _time(fn, *args, repeats: int = 3) -> tuple[float, float]:
+def time_call(fn, *args, repeats: int = 3) -> tuple[float, float]:
     """(compile + first call seconds, median seconds of the next `repeats` calls)."""
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
@@ -123,7 +123,7 @@ def run(
 
         args = (states, jax.random.key(seed + 1))
         control_per_call = steps * env.decision_every
-    first, dt = _time(loop, *args)
+    first, dt = time_call(loop, *args)
     control_rate = batch * control_per_call / dt
     env_rate = None if physics_only else batch * steps / dt
     agent_rate = None if env_rate is None else env_rate * int(np.sum(env.agent_robot >= 0))
