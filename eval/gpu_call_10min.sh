@@ -2,6 +2,8 @@
 # One device call: the 10-minute soccer recipe from scratch, seeds side by side in one process,
 # then 1,000 greedy test episodes of each seed's selected policy. Run from the repo root with .whl
 # and .gl carried:  SEEDS=0,1,2 BUDGET=600 bash eval/gpu_call_10min.sh
+# EVAL=0 skips the evaluations (a call of 600 s then holds a longer budget; evaluate the policies in
+# run.tgz in the next call with eval/gpu_call_eval.sh).
 # $OUT gets device.txt, train.log, run.tgz (every seed's metrics.csv, best/, selection, summary,
 # curves; not the checkpoints) and eval-seed<S>.json, each written as its stage ends.
 . eval/gpu_setup.sh > /tmp/gpu_setup.log 2>&1 || { tail -5 /tmp/gpu_setup.log; exit 1; }; tail -1 /tmp/gpu_setup.log
@@ -14,6 +16,7 @@ timeout $((BUDGET + 90)) python3 -m magic_mj.cli train --config ${CONFIG:-train/
   --out $R/gpu10 --seeds "$SEEDS" --time-budget "$BUDGET" --no-progress ${TRAIN_ARGS:-} > "$OUT/train.log" 2>&1
 echo "rc=$?"; grep -v warp "$OUT/train.log" | tail -8 | cut -c1-600
 tar czf "$OUT/run.tgz" --exclude=checkpoints --exclude=candidates -C $R gpu10
+[ "${EVAL:-1}" = 0 ] && { stamp done; exit 0; }
 stamp eval
 for s in ${SEEDS//,/ }; do
   timeout ${EVAL_TIMEOUT:-60} python3 -m magic_mj.cli eval --run $R/gpu10/seed$s/best --episodes 1000 --batch 1000 \

@@ -271,6 +271,7 @@ def episode_runner(env: Env, make_actor: Callable[[Any], Actor], n_episodes: int
     batch = min(n_episodes, batch if batch is not None else 256)
     waves = math.ceil(n_episodes / batch)
     wave = jax.jit(lambda params, key: _wave_fn(env, make_actor(params), batch, record)(key))
+    ahead: dict[str, Any] = {}
 
     def run(params: Any, seed: int = 0) -> EpisodeResults:
         keys = jax.random.split(jax.random.key(seed), waves)
@@ -279,8 +280,27 @@ def episode_runner(env: Env, make_actor: Callable[[Any], Actor], n_episodes: int
             from tqdm.auto import tqdm
 
             iterator = tqdm(iterator, desc=f"episodes {env.name}", unit="wave")
-        return _collect([jax.device_get(wave(params, keys[w])) for w in iterator], n_episodes, record)
+        fn = wave
+        if "wave" in ahead:
+            try:  # the executable compiled ahead takes parameters of exactly its structure
+                first = ahead["wave"](params, keys[0])
+                fn = ahead["wave"]
+            except (TypeError, ValueError):
+                first = wave(params, keys[0])
+        else:
+            first = wave(params, keys[0])
+        parts = [jax.device_get(first)]
+        for w in iterator:
+            if w:
+                parts.append(jax.device_get(fn(params, keys[w])))
+        return _collect(parts, n_episodes, record)
 
+    def compile_ahead(params_like: Any) -> None:
+        """Compile the episode wave now for parameters shaped like `params_like` (arrays or
+        `jax.ShapeDtypeStruct`s); later runs with parameters of that structure skip the compile."""
+        ahead["wave"] = wave.lower(params_like, jax.random.key(0)).compile()
+
+    run.compile_ahead = compile_ahead
     return run
 
 

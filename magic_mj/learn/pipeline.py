@@ -293,8 +293,12 @@ def run_pipeline(pipeline: Pipeline, out: str | pathlib.Path, *, resume: bool = 
         todo = [k for k in range(len(pipeline.phases)) if k >= st["phase"]]
         # Every phase still to run is built and compiled at once in background threads: the later
         # phases' compiles overlap the earlier phases' training.
-        with concurrent.futures.ThreadPoolExecutor(max_workers=max(len(todo), 1)) as pool:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=max(len(todo), 1) + 1) as pool:
             programs = {k: pool.submit(_prepare, pipeline, k) for k in todo}
+            last_k = len(pipeline.phases) - 1
+            runner = (
+                pool.submit(_selection_runner, pipeline, programs[last_k]) if last_k in programs else None
+            )
             for k in todo:
                 deadline = (
                     None
@@ -305,7 +309,8 @@ def run_pipeline(pipeline: Pipeline, out: str | pathlib.Path, *, resume: bool = 
                                           report, programs[k].result())  # fmt: skip
                 st["phases"] = [*st["phases"][:k], info]
                 save_state(phase=k + 1)
-        selection = _select(pipeline, out, progress, report)
+            runner = runner.result() if runner is not None else None
+        selection = _select(pipeline, out, progress, report, runner)
         save_state(finished=True)
         summary = _summary(pipeline, out, st, selection, wall())
         fileio.atomic_write_text(out / "summary.json", json.dumps(fileio.json_ready(summary), indent=2))
@@ -336,6 +341,8 @@ class _Programs:
     chunk_fn: Any
     """the jitted chunk builder for other lengths (a run's last chunk)"""
     compile_s: float
+    params_like: Any = None
+    """one seed's parameters as `jax.ShapeDtypeStruct`s (what selection compiles its episodes for)"""
 
 
 def _prepare(pipeline: Pipeline, k: int) -> _Programs:
@@ -358,7 +365,22 @@ def _prepare(pipeline: Pipeline, k: int) -> _Programs:
 
     like = jax.eval_shape(vinit, keys)
     chunk = chunk_fn(cfg.updates_per_chunk).lower(like).compile()
-    return _Programs(exp, fns, train_lib.make_optimizer(cfg), init, chunk, chunk_fn, time.perf_counter() - t0)
+    one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like.params)
+    return _Programs(exp, fns, train_lib.make_optimizer(cfg), init, chunk, chunk_fn, time.perf_counter() - t0, one)
+
+
+def _selection_runner(pipeline: Pipeline, programs: concurrent.futures.Future):
+    """The validation-episode runner of the last phase, its episodes compiled ahead (in a
+    background thread, while the phases train) so that selection spends its reserve on episodes."""
+    from magic_mj import acting
+
+    prog = programs.result()
+    sel, exp = pipeline.select, prog.exp
+    det = sel.mode == "deterministic"
+    runner = acting.episode_runner(exp.env, lambda p: runs.run_actor(exp, p, det), sel.episodes,
+                                   batch=min(sel.batch, sel.episodes))  # fmt: skip
+    runner.compile_ahead(prog.params_like)
+    return runner
 
 
 def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress, report, programs):
@@ -507,14 +529,14 @@ def _checkpoint(ckpt, u, state, meta, logs, seeds, out, exp, last, keep) -> None
             shutil.rmtree(old, ignore_errors=True)
 
 
-def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report) -> dict[str, Any]:
+def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runner=None) -> dict[str, Any]:
     """Each seed's candidates on validation episodes; the best (by success, feasible enough, later
-    on ties) exported to seed<S>/best (and best/ with one seed)."""
+    on ties) exported to seed<S>/best (and best/ with one seed). `runner`: the episode runner
+    compiled ahead (`_selection_runner`), else one is built here."""
     from magic_mj import acting, evaluate, selection
 
     sel = pipeline.select
     result = {}
-    runner = None
     for s in pipeline.seeds:
         cands = sorted(
             p for p in (_seed_dir(out, s) / "candidates").iterdir() if (p / "params.msgpack").is_file()

@@ -1,6 +1,7 @@
 """Pipeline recipes: phases in turn, seeds vmapped in one process, checkpoint selection, resume."""
 
 import json
+import tomllib
 
 import numpy as np
 import pytest
@@ -156,3 +157,29 @@ def test_cli_refuses_what_a_pipeline_does_not_take(tmp_path, capsys):
         capsys, "train", "--config", recipe, "--out", tmp_path / "r2", "--resume", "--no-progress"
     )
     assert rc == 2 and "no pipeline run" in err
+
+
+def test_selection_runner_compiled_ahead_runs_without_another_trace():
+    """The pipeline compiles its validation episodes during training (`_selection_runner`): a run
+    with parameters of the compiled structure must reuse that executable (no second trace) and
+    give what the plain runner gives."""
+    import jax
+
+    from magic_mj import acting
+
+    exp = runs.assemble(pipeline.from_dict(tomllib.loads(TOY)).phases[-1].recipe)
+    params = exp.policy.init(jax.random.key(0), exp.env.n_agents)
+    traces = []
+
+    def make_actor(p):
+        traces.append(1)
+        return runs.run_actor(exp, p, True)
+
+    ahead = acting.episode_runner(exp.env, make_actor, 3, batch=2)
+    ahead.compile_ahead(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), params))
+    assert len(traces) == 1
+    got = ahead(params, 5)
+    assert len(traces) == 1, "the run traced again instead of using the executable compiled ahead"
+    want = acting.episode_runner(exp.env, lambda p: runs.run_actor(exp, p, True), 3, batch=2)(params, 5)
+    np.testing.assert_array_equal(got.metrics["success"], want.metrics["success"])
+    np.testing.assert_array_equal(got.lengths, want.lengths)
