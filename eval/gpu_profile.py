@@ -189,16 +189,20 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=400.0, help="seconds after which no new row starts")
     ap.add_argument("--only", default="", help="comma-separated stages to run (default: all)")
     ap.add_argument("--batch", type=int, default=None, help="every row at this batch (smoke tests)")
+    ap.add_argument("--variants", default="", help="comma-separated variants to run (default: all)")
     args = ap.parse_args(argv)
     only = set(filter(None, args.only.split(",")))
     unknown = only - set(STAGES)
     if unknown:
         ap.error(f"unknown stages {sorted(unknown)}; choose from {sorted(STAGES)}")
+    variants = set(filter(None, args.variants.split(",")))
+    if variants - set(VARIANTS):
+        ap.error(f"unknown variants {sorted(variants - set(VARIANTS))}; choose from {sorted(VARIANTS)}")
     t0 = time.time()
     device = str(jax.devices()[0].device_kind)
     failed = 0
     for stage, variant, batch in PLAN:
-        if only and stage not in only:
+        if (only and stage not in only) or (variants and variant not in variants):
             continue
         if time.time() - t0 > args.budget:
             print(f"budget reached; skipping {stage} {variant} {batch}", flush=True)

@@ -117,3 +117,83 @@ def test_gpu_profile_physics_row_on_the_cpu(tmp_path, monkeypatch):
     assert gpu_profile.main(["--out", str(out)]) == 0
     row = json.loads(out.read_text())
     assert row["stage"] == "physics" and row["control_steps_per_s"] > 0 and "error" not in row
+
+
+def _fake_device(tmp_path: pathlib.Path) -> tuple[pathlib.Path, dict]:
+    """A copy of eval/ with gpu_setup.sh stubbed, and python3 / nvidia-smi stubs on PATH that log
+    their arguments and write what the real commands would (a run folder, an eval JSON)."""
+    import shutil
+    import stat
+
+    work = tmp_path / "repo"
+    shutil.copytree(ROOT / "eval", work / "eval")
+    (work / "eval" / "gpu_setup.sh").write_text("echo gpu_setup: stub\n")
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    log = tmp_path / "calls.log"
+    stubs = {
+        "nvidia-smi": "echo 'NVIDIA H100 80GB HBM3, 81559 MiB, 580.0'\n",
+        "python3": f"""echo "$*" >> {log}
+prev=""; for a in "$@"; do
+  if [ "$prev" = --out ]; then
+    case "$*" in
+      *" train "*) for s in 0 1 2; do mkdir -p "$a/seed$s/best" "$a/seed$s/candidates/u1" "$a/phase0-x/checkpoints";
+                   echo p > "$a/seed$s/best/params.msgpack"; done ;;
+      *) echo '{{"success": 0.5}}' > "$a" ;;
+    esac
+  fi; prev="$a"; done
+""",
+    }
+    for name, body in stubs.items():
+        p = bin_ / name
+        p.write_text("#!/usr/bin/env bash\n" + body)
+        p.chmod(p.stat().st_mode | stat.S_IEXEC)
+    import os
+
+    env = {**os.environ, "PATH": f"{bin_}:{os.environ['PATH']}", "OUT": str(tmp_path / "out")}
+    return work, env | {"_log": str(log)}
+
+
+@pytest.mark.parametrize("evaluate", ["1", "0"])
+def test_gpu_call_10min_trains_then_evaluates_each_seed(tmp_path, evaluate):
+    """The one-call script hands the recipe, seeds and budget to `train`, packs the run without its
+    checkpoints, and (unless EVAL=0) evaluates every seed's selected policy on 1,000 episodes."""
+    import subprocess
+    import tarfile
+
+    work, env = _fake_device(tmp_path)
+    log = pathlib.Path(env.pop("_log"))
+    env.update(SEEDS="0,2", BUDGET="77", EVAL=evaluate)
+    r = subprocess.run(["bash", "eval/gpu_call_10min.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    calls = log.read_text().splitlines()
+    assert "train --config train/soccer-3v2-gpu-10min.toml" in calls[0]
+    assert "--seeds 0,2 --time-budget 77" in calls[0]
+    out = tmp_path / "out"
+    assert (out / "device.txt").read_text().startswith("NVIDIA H100")
+    names = tarfile.open(out / "run.tgz").getnames()
+    assert "gpu10/seed0/best/params.msgpack" in names
+    assert not any("checkpoints" in n or "candidates" in n for n in names)
+    evals = [c for c in calls[1:] if " eval " in f" {c} "]
+    if evaluate == "0":
+        assert evals == [] and not list(out.glob("eval-*.json"))
+    else:
+        assert [c.split("--run ")[1].split()[0].rsplit("/", 2)[-2] for c in evals] == ["seed0", "seed2"]
+        assert all("--episodes 1000" in c and "--mode deterministic" in c for c in evals)
+        assert json.loads((out / "eval-seed2.json").read_text()) == {"success": 0.5}
+
+
+def test_gpu_call_eval_evaluates_a_carried_run_and_profiles_on_request(tmp_path):
+    import subprocess
+
+    work, env = _fake_device(tmp_path)
+    log = pathlib.Path(env.pop("_log"))
+    env.update(RUN=".runs/gpu10", SEEDS="1", PROFILE="1", PROFILE_ONLY="physics", PROFILE_VARIANTS="after")
+    r = subprocess.run(["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    calls = log.read_text().splitlines()
+    assert calls[0].startswith("-m magic_mj.cli eval --run .runs/gpu10/seed1/best --episodes 1000")
+    assert calls[1].startswith("eval/gpu_profile.py") and "--only physics --variants after" in calls[1]
+    env.pop("RUN")
+    r = subprocess.run(["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "RUN" in r.stderr
