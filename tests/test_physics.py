@@ -182,8 +182,8 @@ def test_long_random_drive_stays_finite_inside_and_solid(rig):
     trace = []
     for k in range(n_steps):
         rig.cpu.step(cmds[k])
-        s = jax.tree.map(jnp.asarray, rig.cpu.state())
         if k % 5 == 0:
+            s = jax.tree.map(jnp.asarray, rig.cpu.state())
             trace.append((np.asarray(rig.phys.robot_poses(s)), np.asarray(rig.phys.ball_position(s)), np.asarray(rig._speeds(s))))
     _assert_drive(*_check_drive(*(np.array(x) for x in zip(*trace, strict=True))))
     # MJX on the same commands.
