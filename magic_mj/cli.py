@@ -89,6 +89,9 @@ class Train:
     seeds: str | None = None
     """Pipeline recipes (a TOML with [[phase]] tables): seeds trained side by side in one process,
     comma-separated (e.g. 0,1,2); each gets RUN/seed<S>/."""
+    lr_scales: str | None = None
+    """Pipeline recipes: learning-rate factors searched side by side, comma-separated (e.g.
+    0.5,1,2); every seed trains once per factor in the same program, in RUN/seed<S>-lr<x>/."""
     init_from: str | None = None
     """Fine-tuning: start the new run from this run's (or exported policy's, e.g.
     magic_mj/pretrained/soccer-3v2-magic) parameters instead of the seed's; the optimiser starts
@@ -117,8 +120,9 @@ def cmd_train(a: Train) -> int:
 
     if pipeline_lib.is_pipeline_file(a.config):
         return _train_pipeline(a)
-    if a.seeds is not None:
-        raise UsageError("--seeds is for pipeline recipes (a --config with [[phase]] tables); use --seed")
+    if a.seeds is not None or a.lr_scales is not None:
+        raise UsageError("--seeds and --lr-scales are for pipeline recipes (a --config with [[phase]] tables); "
+                         "use --seed and --lr")  # fmt: skip
 
     if a.distributed or a.coordinator is not None:
         from magic_mj.learn import distributed
@@ -176,7 +180,14 @@ def _train_pipeline(a: Train) -> int:
             seeds = [int(x) for x in a.seeds.split(",") if x.strip()]
         except ValueError:
             raise UsageError(f"--seeds takes comma-separated integers, got {a.seeds!r}") from None
-    pipe = pipeline_lib.load(a.config).with_overrides(seeds=seeds, time_budget=a.time_budget, train=train)
+    scales = None
+    if a.lr_scales is not None:
+        try:
+            scales = [float(x) for x in a.lr_scales.split(",") if x.strip()]
+        except ValueError:
+            raise UsageError(f"--lr-scales takes comma-separated numbers, got {a.lr_scales!r}") from None
+    pipe = pipeline_lib.load(a.config).with_overrides(seeds=seeds, time_budget=a.time_budget, train=train,
+                                                      lr_scales=scales)  # fmt: skip
     summary = pipeline_lib.run_pipeline(pipe, a.out, resume=a.resume, progress=a.progress,
                                         report=lambda line: print(f"magic-mj train: {line}", file=sys.stderr))  # fmt: skip
     sel = summary["selection"]

@@ -36,14 +36,14 @@ import pathlib
 import shutil
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from magic_mj import config as config_lib
 from magic_mj import fileio, runs
 
-PIPELINE_KEYS = ("seeds", "time_budget", "select", "phase")
+PIPELINE_KEYS = ("seeds", "lr_scales", "time_budget", "select", "phase")
 PHASE_KEYS = (*runs.RECIPE_KEYS, "name", "time_share")
 SELECT_KEYS = ("episodes", "candidates", "min_feasible", "mode", "reserve_s", "batch")
 STATE_FILE = "state.json"
@@ -87,17 +87,41 @@ class Phase:
     """Fraction of the training budget (cumulative with the phases before) this phase may use."""
 
 
+class Member(NamedTuple):
+    """One run of the vmapped axis: a seed and a learning-rate factor."""
+
+    seed: int
+    lr_scale: float
+    label: str
+    """its folder in the run directory: seed<S>, or seed<S>-lr<x> in a learning-rate sweep"""
+
+
 @dataclasses.dataclass(frozen=True)
 class Pipeline:
     phases: tuple[Phase, ...]
     seeds: tuple[int, ...] = (0,)
+    lr_scales: tuple[float, ...] = (1.0,)
+    """Learning-rate factors searched side by side: every seed trains once per factor (each
+    phase's lr and schedule times the factor), all in one vmapped program."""
     time_budget: float | None = None
     """Wall-clock seconds for the whole pipeline, compiles and selection included (None: none)."""
     select: Selection = Selection()
 
+    @property
+    def sweep(self) -> bool:
+        return self.lr_scales != (1.0,)
+
+    @property
+    def members(self) -> tuple[Member, ...]:
+        """seeds x lr_scales, seed-major; labelled seed<S> when no learning rate is swept."""
+        return tuple(
+            Member(s, x, f"seed{s}" if not self.sweep else f"seed{s}-lr{x:g}") for s in self.seeds for x in self.lr_scales
+        )
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "seeds": list(self.seeds),
+            "lr_scales": list(self.lr_scales),
             "time_budget": self.time_budget,
             "select": dataclasses.asdict(self.select),
             "phase": [
@@ -106,8 +130,8 @@ class Pipeline:
         }
 
     def with_overrides(self, seeds: Sequence[int] | None = None, time_budget: float | None = None,
-                       train: Mapping[str, Any] | None = None) -> Pipeline:  # fmt: skip
-        """The pipeline with other seeds, budget, or TrainConfig fields set in every phase."""
+                       train: Mapping[str, Any] | None = None, lr_scales: Sequence[float] | None = None) -> Pipeline:  # fmt: skip
+        """The pipeline with other seeds, learning-rate factors, budget, or TrainConfig fields set in every phase."""
         phases = self.phases
         if train:
             phases = tuple(
@@ -119,6 +143,7 @@ class Pipeline:
                 self,
                 phases=phases,
                 seeds=tuple(seeds) if seeds is not None else self.seeds,
+                lr_scales=tuple(float(x) for x in lr_scales) if lr_scales is not None else self.lr_scales,
                 time_budget=time_budget if time_budget is not None else self.time_budget,
             )
         )
@@ -129,6 +154,9 @@ def _checked(p: Pipeline) -> Pipeline:
         raise PipelineError("a pipeline needs at least one [[phase]]")
     if not p.seeds or len(set(p.seeds)) != len(p.seeds) or any(s < 0 for s in p.seeds):
         raise PipelineError(f"seeds must be distinct integers >= 0, got {list(p.seeds)}")
+    if (not p.lr_scales or len(set(p.lr_scales)) != len(p.lr_scales)
+            or not all(math.isfinite(x) and x > 0 for x in p.lr_scales)):  # fmt: skip
+        raise PipelineError(f"lr_scales must be distinct finite numbers > 0, got {list(p.lr_scales)}")
     if p.time_budget is not None and not (
         math.isfinite(p.time_budget) and p.time_budget > p.select.reserve_s
     ):
@@ -187,10 +215,14 @@ def from_dict(d: Mapping[str, Any]) -> Pipeline:
     seeds = d.get("seeds", [0])
     if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise PipelineError(f"seeds must be a list of integers, got {seeds!r}")
+    scales = d.get("lr_scales", [1.0])
+    if not isinstance(scales, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in scales):
+        raise PipelineError(f"lr_scales must be a list of numbers, got {scales!r}")
     budget = d.get("time_budget")
     if budget is not None:
         budget = float(config_lib.coerce(budget, float, "time_budget", "pipeline"))
-    return _checked(Pipeline(phases=tuple(phases), seeds=tuple(seeds), time_budget=budget, select=select))
+    return _checked(Pipeline(phases=tuple(phases), seeds=tuple(seeds), lr_scales=tuple(float(x) for x in scales),
+                             time_budget=budget, select=select))  # fmt: skip
 
 
 def load(path: str | pathlib.Path) -> Pipeline:
@@ -209,8 +241,8 @@ def is_pipeline_file(path: str | pathlib.Path | None) -> bool:
 # --- running ------------------------------------------------------------------------------------
 
 
-def _seed_dir(out: pathlib.Path, seed: int) -> pathlib.Path:
-    return out / f"seed{seed}"
+def _seed_dir(out: pathlib.Path, label: str) -> pathlib.Path:
+    return out / label
 
 
 def _phase_dir(out: pathlib.Path, k: int, phase: Phase) -> pathlib.Path:
@@ -320,11 +352,25 @@ def run_pipeline(pipeline: Pipeline, out: str | pathlib.Path, *, resume: bool = 
         rundir.release_lock(out)
 
 
-def _stack_keys(seeds: Sequence[int]):
+def _stack_keys(members: Sequence[Member]):
+    """One key per member from its seed: the factors of one seed start from the same draws."""
     import jax
     import jax.numpy as jnp
 
-    return jnp.stack([jax.random.key(s) for s in seeds])
+    return jnp.stack([jax.random.key(m.seed) for m in members])
+
+
+def _with_scales(pipeline: Pipeline, opt_state):
+    """The stacked optimiser state with each member's learning-rate factor (a sweep only)."""
+    if not pipeline.sweep:
+        return opt_state
+    import jax
+    import jax.numpy as jnp
+
+    from magic_mj.learn import train as train_lib
+
+    scales = jnp.asarray([m.lr_scale for m in pipeline.members], jnp.float32)
+    return jax.vmap(train_lib.set_lr_scale)(opt_state, scales)
 
 
 @dataclasses.dataclass
@@ -355,9 +401,9 @@ def _prepare(pipeline: Pipeline, k: int) -> _Programs:
     t0 = time.perf_counter()
     exp = runs.assemble(pipeline.phases[k].recipe)
     cfg = exp.recipe.train
-    fns = train_lib.make_train(cfg, exp.env, exp.policy, link_mask_fn=exp.link_mask_fn)
+    fns = train_lib.make_train(cfg, exp.env, exp.policy, link_mask_fn=exp.link_mask_fn, lr_scale_slot=pipeline.sweep)
     vinit, vupdate = jax.vmap(fns.init), jax.vmap(fns.update)
-    keys = _stack_keys(pipeline.seeds)
+    keys = _stack_keys(pipeline.members)
     init = jax.jit(vinit).lower(keys).compile()
 
     def chunk_fn(n):
@@ -366,7 +412,8 @@ def _prepare(pipeline: Pipeline, k: int) -> _Programs:
     like = jax.eval_shape(vinit, keys)
     chunk = chunk_fn(cfg.updates_per_chunk).lower(like).compile()
     one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like.params)
-    return _Programs(exp, fns, train_lib.make_optimizer(cfg), init, chunk, chunk_fn, time.perf_counter() - t0, one)
+    return _Programs(exp, fns, train_lib.make_optimizer(cfg, pipeline.sweep), init, chunk, chunk_fn,
+                     time.perf_counter() - t0, one)  # fmt: skip
 
 
 def _selection_runner(pipeline: Pipeline, programs: concurrent.futures.Future):
@@ -384,21 +431,25 @@ def _selection_runner(pipeline: Pipeline, programs: concurrent.futures.Future):
 
 
 def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress, report, programs):
-    """Train phase k for every seed at once; returns (phase info, final stacked params)."""
+    """Train phase k for every member (seed, learning-rate factor) at once; returns (phase info,
+    final stacked params)."""
     import jax
 
     from magic_mj.learn import checkpoint as ckpt_lib
     from magic_mj.learn import train as train_lib
 
     phase = pipeline.phases[k]
-    seeds = pipeline.seeds
+    members = pipeline.members
+    seeds = [m.label for m in members]
     last = k == len(pipeline.phases) - 1
     exp, optimizer = programs.exp, programs.optimizer
     cfg = exp.recipe.train
-    meta = {"config": train_lib.config_to_dict(cfg), "phase": k, "seeds": list(seeds)}
+    meta = {"config": train_lib.config_to_dict(cfg), "phase": k, "seeds": list(pipeline.seeds),
+            "lr_scales": list(pipeline.lr_scales)}  # fmt: skip
     ckpt = ckpt_lib.Checkpointer(_phase_dir(out, k, phase) / "checkpoints", max_to_keep=2)
     try:
-        state = programs.init(_stack_keys(seeds))
+        state = programs.init(_stack_keys(members))
+        state = state.replace(opt_state=_with_scales(pipeline, state.opt_state))
         start_u = 0
         latest = ckpt.latest_step() if resuming else None
         if latest is not None:
@@ -410,7 +461,8 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
                 one = runs.init_params(exp)
                 init = jax.tree.map(lambda x: jax.numpy.stack([x] * len(seeds)), one)
             if init is not None:
-                state = state.replace(params=init, opt_state=jax.jit(jax.vmap(optimizer.init))(init))
+                opt = _with_scales(pipeline, jax.jit(jax.vmap(optimizer.init))(init))
+                state = state.replace(params=init, opt_state=opt)
         logs = {
             s: _SeedLog(_seed_dir(out, s) / "metrics.csv", (k, start_u) if resuming else (k, 0))
             for s in seeds
@@ -458,16 +510,16 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
                 lasts = [logs[s].last_success() for s in seeds]
                 bar.set_postfix_str(_postfix(lasts, now))
                 if u % cfg.checkpoint_every == 0 or u >= cfg.num_updates:
-                    _checkpoint(ckpt, u, state, meta, logs, seeds, out, exp, last, pipeline.select.candidates)
+                    _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, pipeline.select.candidates)
             else:
                 stopped_by = "total_steps"
         finally:
             bar.close()
         if u % cfg.checkpoint_every != 0 and u < cfg.num_updates or u == start_u:
-            _checkpoint(ckpt, u, state, meta, logs, seeds, out, exp, last, pipeline.select.candidates)
+            _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, pipeline.select.candidates)
         last_succ = {s: logs[s].last_success() for s in seeds}
         report(f"phase {phase.name}: {u} updates, stopped by {stopped_by} at {wall():.0f} s; training success "
-               + ", ".join(f"seed {s} last {_pct(a)} best {_pct(b)}" for s, (a, b) in last_succ.items()))  # fmt: skip
+               + ", ".join(f"{s} last {_pct(a)} best {_pct(b)}" for s, (a, b) in last_succ.items()))  # fmt: skip
         info = {"name": phase.name, "updates": u, "stopped_by": stopped_by, "started_s": t_phase0, "ended_s": wall(),
                 "build_and_compile_s": programs.compile_s,
                 "env_steps": {str(s): base_steps[s] for s in seeds},
@@ -504,24 +556,23 @@ def _row(metrics, i, si, dt) -> dict[str, float]:
     return row
 
 
-def _checkpoint(ckpt, u, state, meta, logs, seeds, out, exp, last, keep) -> None:
-    """The stacked state (resume), every seed's metrics.csv, and in the last phase each seed's
+def _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, keep) -> None:
+    """The stacked state (resume), every member's metrics.csv, and in the last phase each member's
     parameters as a candidate policy (the newest `keep` kept)."""
     import jax
     from flax import serialization
 
-    for s in seeds:
-        logs[s].flush()
+    for m in members:
+        logs[m.label].flush()
     ckpt.save(u, state, jax.tree.map(lambda x: x[0], state.params), {**meta, "update": u})
     if not last:
         return
-    for si, s in enumerate(seeds):
-        cand = _seed_dir(out, s) / "candidates"
+    for si, m in enumerate(members):
+        cand = _seed_dir(out, m.label) / "candidates"
         dest = cand / f"u{u:06d}"
         dest.mkdir(parents=True, exist_ok=True)
-        recipe = dataclasses.replace(
-            exp.recipe, train=dataclasses.replace(exp.recipe.train, seed=s), init_from=None
-        )
+        train = dataclasses.replace(exp.recipe.train, seed=m.seed, lr=exp.recipe.train.lr * m.lr_scale)
+        recipe = dataclasses.replace(exp.recipe, train=train, init_from=None)
         runs.write_recipe(dest, recipe)
         params = jax.tree.map(lambda x, si=si: np.asarray(x[si]), state.params)
         fileio.atomic_write_bytes(dest / "params.msgpack", serialization.to_bytes(params))
@@ -537,12 +588,13 @@ def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runne
 
     sel = pipeline.select
     result = {}
-    for s in pipeline.seeds:
+    for member in pipeline.members:
+        s = member.label
         cands = sorted(
             p for p in (_seed_dir(out, s) / "candidates").iterdir() if (p / "params.msgpack").is_file()
         )
         if not cands:
-            raise PipelineError(f"seed {s}: no candidate parameters to select from")
+            raise PipelineError(f"{s}: no candidate parameters to select from")
         rows = []
         for c in cands:
             loaded = runs.load_run(c)
@@ -563,18 +615,18 @@ def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runne
         if dest.exists():
             shutil.rmtree(dest)
         shutil.copytree(_seed_dir(out, s) / "candidates" / best["candidate"], dest)
-        choice = {"seed": s, "episodes": sel.episodes, "mode": sel.mode, "validation_seed": selection.VALIDATION_SEED,
+        choice = {"member": s, "seed": member.seed, "lr_scale": member.lr_scale, "episodes": sel.episodes, "mode": sel.mode, "validation_seed": selection.VALIDATION_SEED,
                   "min_feasible": sel.min_feasible, "selected": best, "candidates": rows}  # fmt: skip
         fileio.atomic_write_text(dest / "selection.json", json.dumps(choice, indent=2))
         result[str(s)] = choice
         report(
-            f"seed {s}: selected {best['candidate']} ({_pct(best['success'])} of {sel.episodes} validation episodes)"
+            f"{s}: selected {best['candidate']} ({_pct(best['success'])} of {sel.episodes} validation episodes)"
         )
-    if len(pipeline.seeds) == 1:
+    if len(pipeline.members) == 1:
         dest = out / "best"
         if dest.exists():
             shutil.rmtree(dest)
-        shutil.copytree(_seed_dir(out, pipeline.seeds[0]) / "best", dest)
+        shutil.copytree(_seed_dir(out, pipeline.members[0].label) / "best", dest)
     return result
 
 
@@ -592,7 +644,7 @@ def _summary(pipeline, out, st, selection, wall_s) -> dict[str, Any]:
         "wall_s": wall_s,
         "phases": st["phases"],
         "selection": selection,
-        "best": {str(s): str(_seed_dir(out, s) / "best") for s in pipeline.seeds},
+        "best": {m.label: str(_seed_dir(out, m.label) / "best") for m in pipeline.members},
     }
 
 
@@ -604,13 +656,13 @@ def _plot(pipeline: Pipeline, out: pathlib.Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for s in pipeline.seeds:
+    for s in [m.label for m in pipeline.members]:
         path = _seed_dir(out, s) / "metrics.csv"
         if not path.is_file():
             continue
         _, rows = fileio.read_metrics_csv(path)
         t = [r["time_s"] for r in rows]
-        ax.plot(t, [r.get("success", math.nan) for r in rows], label=f"seed {s}", lw=1)
+        ax.plot(t, [r.get("success", math.nan) for r in rows], label=s, lw=1)
         for a, b in zip(rows, rows[1:], strict=False):
             if b["phase"] != a["phase"]:
                 ax.axvline(b["time_s"], color="grey", ls=":", lw=0.8)

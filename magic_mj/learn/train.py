@@ -246,9 +246,11 @@ def config_from_dict(d: Mapping[str, Any]) -> TrainConfig:
     return TrainConfig(**d)
 
 
-def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+def make_optimizer(config: TrainConfig, lr_scale_slot: bool = False) -> optax.GradientTransformation:
     """RMSprop as PyTorch's (decay 0.97, eps outside the sqrt) or Adam, after optional clipping;
-    the learning rate constant or linearly annealed (`lr_schedule`)."""
+    the learning rate constant or linearly annealed (`lr_schedule`). With `lr_scale_slot` the
+    updates are then multiplied by a factor held in the optimiser state (1 at init; set it with
+    `set_lr_scale`), so runs with different learning rates vmap as one program."""
     lr: float | optax.Schedule = config.lr
     if config.lr_schedule == "linear":
         per_update = config.ppo.epochs * config.ppo.num_minibatches if config.learner == "ppo" else 1
@@ -259,7 +261,18 @@ def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
         tx = optax.adam(lr, eps=config.adam_eps)
     if config.max_grad_norm is not None:
         tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
+    if lr_scale_slot:
+        tx = optax.chain(tx, optax.inject_hyperparams(optax.scale)(step_size=1.0))
     return tx
+
+
+def set_lr_scale(opt_state: Any, scale: jax.Array | float) -> Any:
+    """`opt_state` of `make_optimizer(..., lr_scale_slot=True)` with its learning-rate factor set."""
+    *rest, slot = opt_state
+    if not isinstance(slot, optax.InjectStatefulHyperparamsState) or "step_size" not in slot.hyperparams:
+        raise ValueError("set_lr_scale needs the state of make_optimizer(config, lr_scale_slot=True)")
+    hyper = {**slot.hyperparams, "step_size": jnp.asarray(scale, jnp.float32)}
+    return (*rest, slot._replace(hyperparams=hyper))
 
 
 @struct.dataclass
@@ -310,9 +323,11 @@ def make_train(
     policy: Policy,
     *,
     link_mask_fn: LinkMaskFn | None = None,
+    lr_scale_slot: bool = False,
 ) -> TrainFns:
-    """Pure init / update / train functions for this config (jit or vmap them as you like)."""
-    optimizer = make_optimizer(config)
+    """Pure init / update / train functions for this config (jit or vmap them as you like);
+    `lr_scale_slot`: see `make_optimizer`."""
+    optimizer = make_optimizer(config, lr_scale_slot)
     spec = env.action_spec
     truncation = config.resolved_truncation
     common = dict(

@@ -183,3 +183,35 @@ def test_selection_runner_compiled_ahead_runs_without_another_trace():
     want = acting.episode_runner(exp.env, lambda p: runs.run_actor(exp, p, True), 3, batch=2)(params, 5)
     np.testing.assert_array_equal(got.metrics["success"], want.metrics["success"])
     np.testing.assert_array_equal(got.lengths, want.lengths)
+
+
+def test_lr_sweep_trains_each_factor_side_by_side_from_the_same_draws(tmp_path):
+    """--lr-scales: every seed once per learning-rate factor in one vmapped program. Factor 0 of
+    seed 3 and factor 1 start from the same draws (same initial loss), end with different
+    parameters, and each member's candidate records the learning rate it trained with."""
+    recipe = tmp_path / "toy.toml"
+    one_phase = TOY.split("[[phase]]")
+    recipe.write_text(one_phase[0].replace("seeds = [3, 4]", "seeds = [3]") + "[[phase]]" + one_phase[2])
+    out = tmp_path / "run"
+    from magic_mj import cli as cli_lib
+
+    rc = cli_lib.main(["train", "--config", str(recipe), "--out", str(out), "--no-progress", "--lr-scales", "1,0.001"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pipeline"]["lr_scales"] == [1.0, 0.001]
+    assert sorted(summary["best"]) == ["seed3-lr0.001", "seed3-lr1"]
+    rows = {x: fileio.read_metrics_csv(out / f"seed3-lr{x}" / "metrics.csv")[1] for x in ("1", "0.001")}
+    assert rows["1"][0]["loss"] == pytest.approx(rows["0.001"][0]["loss"], rel=1e-5)
+    fast, slow = (runs.load_run(out / f"seed3-lr{x}" / "best") for x in ("1", "0.001"))
+    assert fast.experiment.recipe.train.lr == pytest.approx(1e-2) and slow.experiment.recipe.train.lr == pytest.approx(1e-5)
+    import jax
+
+    from magic_mj.learn import train as train_lib
+
+    exp = fast.experiment  # the members' initial parameters: the init of seed 3's key
+    p0 = jax.jit(train_lib.make_train(exp.recipe.train, exp.env, exp.policy).init)(jax.random.key(3)).params
+    moved = [float(sum(np.abs(np.asarray(a) - np.asarray(b)).sum() for a, b in zip(jax.tree.leaves(r.params), jax.tree.leaves(p0), strict=True)))
+             for r in (fast, slow)]  # fmt: skip
+    assert moved[1] < 0.01 * moved[0], moved
+    sel = json.loads((out / "seed3-lr0.001" / "best" / "selection.json").read_text())
+    assert sel["seed"] == 3 and sel["lr_scale"] == 0.001
