@@ -171,7 +171,8 @@ def test_gpu_call_10min_trains_then_evaluates_each_seed(tmp_path, evaluate):
     assert "--seeds 0,2 --time-budget 77" in calls[0]
     out = tmp_path / "out"
     assert (out / "device.txt").read_text().startswith("NVIDIA H100")
-    names = tarfile.open(out / "run.tgz").getnames()
+    with tarfile.open(out / "run.tgz") as t:
+        names = t.getnames()
     assert "gpu10/seed0/best/params.msgpack" in names
     assert not any("checkpoints" in n or "candidates" in n for n in names)
     evals = [c for c in calls[1:] if " eval " in f" {c} "]
