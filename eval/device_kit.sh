@@ -56,7 +56,7 @@ SKIP = {
     "imageio-ffmpeg": "its wheel (a static ffmpeg) is 68 MB, over the 64 MiB limit alone: the device writes GIFs",
     "mediapy": "only writes MP4 through imageio-ffmpeg's ffmpeg (and pulls in IPython)",
     "mujoco-studio": "the interactive viewer app: `import mujoco` and MJX never load it",
-    "dm-control": "pinned but imported nowhere in magic_mj/ or eval/",
+    "dm-env": "only the dm_env adapter (magic_mj.interop.dmenv) imports it; no device call uses it",
 }
 MARKERS = {"python_version": "3.12", "python_full_version": "3.12.3", "sys_platform": "linux",
            "platform_system": "Linux", "platform_machine": "x86_64", "implementation_name": "cpython",
