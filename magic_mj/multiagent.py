@@ -22,7 +22,7 @@ _ROLES = (
 def agent_rows(env: Env) -> np.ndarray:
     """[k] int: the rows of `env`'s agent axis that are real agents (robot tasks: rows that drive a
     robot; grid and toy tasks: every row)."""
-    robots = getattr(env, "agent_robot", None)
+    robots = env.agent_robot
     if robots is None:
         return np.arange(env.n_agents)
     return np.flatnonzero(np.asarray(robots) >= 0)

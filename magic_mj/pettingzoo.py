@@ -74,7 +74,7 @@ class MagicMJParallelEnv(ParallelEnv):
             raise ValueError(f"MagicMJParallelEnv wraps a magic_mj Env (magic_mj.make(...)), got {type(env).__name__}")
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
-        if render_mode is not None and getattr(env, "scene", None) is None:
+        if render_mode is not None and env.scene is None:
             raise ValueError(f"{env.name} has no robot scene to render; rendering covers soccer and pursuit tasks")
         self.env = env
         self.render_mode = render_mode
@@ -84,7 +84,7 @@ class MagicMJParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.observation_spaces = {a: _obs_space(env) for a in self.possible_agents}
         self.action_spaces = {a: _action_space(env) for a in self.possible_agents}
-        decision_dt = getattr(env, "decision_every", 1) * robot.CONTROL_DT
+        decision_dt = env.decision_every * robot.CONTROL_DT
         self.metadata = {
             "name": f"magic_mj/{env.name}",
             "render_modes": list(RENDER_MODES),

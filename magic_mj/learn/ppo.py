@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from magic_mj import config as config_lib
 from magic_mj.learn import returns as returns_lib
 from magic_mj.learn.rollout import Trajectory, replay
 from magic_mj.policies import heads
@@ -47,6 +48,7 @@ class PPOConfig:
     """Standardise advantages over each minibatch's valid alive agent-steps."""
 
     def __post_init__(self):
+        config_lib.check_fields(self)
         if self.epochs < 1 or self.num_minibatches < 1:
             raise ValueError(f"PPO needs epochs >= 1 and num_minibatches >= 1, got {self}")
         if not self.clip_eps > 0 or not 0 <= self.gae_lambda <= 1:

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from magic_mj import config as config_lib
 from magic_mj.learn.ppo import PPOConfig, ppo_update
 from magic_mj.learn.reinforce import reinforce_update
 from magic_mj.learn.rollout import (
@@ -135,6 +136,8 @@ class TrainConfig:
     jax.distributed.initialize); num_envs must divide evenly."""
 
     def __post_init__(self):
+        config_lib.check_fields(self)
+
         def need(ok, what):
             if not ok:
                 raise ValueError(f"TrainConfig: {what}")

@@ -89,6 +89,9 @@ class Env(abc.ABC):
     toys), which cannot be rendered or benchmarked as scenes."""
     decision_every: int = 1
     """Control steps per decision step (robot tasks; frames per decision in a video)."""
+    agent_robot: Any = None
+    """[n_agents] int32 numpy array of robot tasks: the robot each agent row drives, -1 for a
+    padding row; None for tasks without robots (every row is an agent)."""
 
     # --- what callers may ask of any task (declared here so that nothing probes with hasattr) --
     @property

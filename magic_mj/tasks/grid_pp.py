@@ -172,9 +172,7 @@ class GridPredatorPrey(Env):
         """[n_predators, obs_size] float32 observation of `grid` (`pp._get_obs` + `_flatten_obs`).
 
         Jitted once per env, so eager calls on hand-built grids are fast too."""
-        if not hasattr(self, "_observe_jit"):
-            self._observe_jit = jax.jit(self._observe)
-        return self._observe_jit(grid)
+        return self._compiled("_observe")(grid)
 
     def _observe(self, grid: PPGrid) -> jax.Array:
         cfg = self.config

@@ -314,9 +314,7 @@ class GridTrafficJunction(Env):
         """[n, obs_size] float32 observation (`tj._get_obs` + `_flatten_obs`); dead rows are zero.
 
         Jitted once per env, so eager calls on hand-built states are fast too."""
-        if not hasattr(self, "_observe_jit"):
-            self._observe_jit = jax.jit(self._observe)
-        return self._observe_jit(cars, alive)
+        return self._compiled("_observe")(cars, alive)
 
     def _observe(self, cars: TJCars, alive: jax.Array) -> jax.Array:
         cfg = self.config
