@@ -158,6 +158,16 @@ def cmd_train(a: Train) -> int:
     return 0
 
 
+def _comma_list(text: str | None, kind: type, flag: str, what: str) -> list | None:
+    """`--flag 0,1,2` as a list of `kind` (None when the flag is not given); UsageError otherwise."""
+    if text is None:
+        return None
+    try:
+        return [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} takes comma-separated {what}, got {text!r}") from None
+
+
 def _train_pipeline(a: Train) -> int:
     """`train --config PIPELINE.toml`: every phase in turn, the seeds side by side, then selection."""
     from magic_mj import rundir
@@ -174,18 +184,8 @@ def _train_pipeline(a: Train) -> int:
     train = {k: v for k, v in (("num_envs", a.num_envs), ("total_steps", a.total_steps), ("rollout_len", a.rollout_len),
                                ("lr", a.lr)) if v is not None}  # fmt: skip
     train.update(rundir.parse_train_overrides(a.train_override))
-    seeds = None
-    if a.seeds is not None:
-        try:
-            seeds = [int(x) for x in a.seeds.split(",") if x.strip()]
-        except ValueError:
-            raise UsageError(f"--seeds takes comma-separated integers, got {a.seeds!r}") from None
-    scales = None
-    if a.lr_scales is not None:
-        try:
-            scales = [float(x) for x in a.lr_scales.split(",") if x.strip()]
-        except ValueError:
-            raise UsageError(f"--lr-scales takes comma-separated numbers, got {a.lr_scales!r}") from None
+    seeds = _comma_list(a.seeds, int, "--seeds", "integers")
+    scales = _comma_list(a.lr_scales, float, "--lr-scales", "numbers")
     pipe = pipeline_lib.load(a.config).with_overrides(seeds=seeds, time_budget=a.time_budget, train=train,
                                                       lr_scales=scales)  # fmt: skip
     summary = pipeline_lib.run_pipeline(pipe, a.out, resume=a.resume, progress=a.progress,

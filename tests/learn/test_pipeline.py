@@ -147,7 +147,9 @@ def test_gpu_recipe_loads():
 def test_cli_refuses_what_a_pipeline_does_not_take(tmp_path, capsys):
     recipe = tmp_path / "toy.toml"
     recipe.write_text(TOY)
-    for bad, what in ((("--task", "soccer-3v2"), "--task"), (("--seeds", "1,x"), "comma-separated")):
+    for bad, what in ((("--task", "soccer-3v2"), "--task"), (("--seeds", "1,x"), "comma-separated"),
+                      (("--lr-scales", "1,fast"), "--lr-scales takes comma-separated numbers"),
+                      (("--lr-scales", "1,-2"), "lr_scales must be distinct finite numbers > 0")):  # fmt: skip
         rc, out, err = main_in_process(
             capsys, "train", "--config", recipe, "--out", tmp_path / "r", *bad, "--no-progress"
         )
