@@ -442,27 +442,13 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
     members = pipeline.members
     seeds = [m.label for m in members]
     last = k == len(pipeline.phases) - 1
-    exp, optimizer = programs.exp, programs.optimizer
+    exp = programs.exp
     cfg = exp.recipe.train
     meta = {"config": train_lib.config_to_dict(cfg), "phase": k, "seeds": list(pipeline.seeds),
             "lr_scales": list(pipeline.lr_scales)}  # fmt: skip
     ckpt = ckpt_lib.Checkpointer(_phase_dir(out, k, phase) / "checkpoints", max_to_keep=2)
     try:
-        state = programs.init(_stack_keys(members))
-        state = state.replace(opt_state=_with_scales(pipeline, state.opt_state))
-        start_u = 0
-        latest = ckpt.latest_step() if resuming else None
-        if latest is not None:
-            state, saved = ckpt.restore(jax.eval_shape(lambda: state), latest)
-            start_u = latest
-        else:
-            init = prev_params
-            if init is None and phase.recipe.init_from is not None:
-                one = runs.init_params(exp)
-                init = jax.tree.map(lambda x: jax.numpy.stack([x] * len(seeds)), one)
-            if init is not None:
-                opt = _with_scales(pipeline, jax.jit(jax.vmap(optimizer.init))(init))
-                state = state.replace(params=init, opt_state=opt)
+        state, start_u = _start_state(pipeline, k, programs, ckpt, prev_params, resuming)
         logs = {
             s: _SeedLog(_seed_dir(out, s) / "metrics.csv", (k, start_u) if resuming else (k, 0))
             for s in seeds
@@ -498,13 +484,7 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
                 metrics = jax.device_get(metrics)  # leaves [n, S, ...]
                 dt = time.perf_counter() - t0
                 now = wall()
-                for si, s in enumerate(seeds):
-                    for i in range(n):
-                        row = _row(metrics, i, si, dt / n)
-                        base_steps[s] += row.pop("batch_env_steps")
-                        base_updates[s] += 1
-                        logs[s].log({"phase": float(k), "phase_update": float(u + i + 1), "update": base_updates[s],
-                                     "env_steps": base_steps[s], "time_s": now, **row})  # fmt: skip
+                _log_chunk(metrics, n, dt, now, k, u, seeds, logs, base_steps, base_updates)
                 u += n
                 bar.update(n)
                 lasts = [logs[s].last_success() for s in seeds]
@@ -528,6 +508,39 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
         return info, state.params
     finally:
         ckpt.close()
+
+
+def _start_state(pipeline, k, programs, ckpt, prev_params, resuming):
+    """(stacked TrainState, updates done) phase k starts from: its newest checkpoint when resuming,
+    else a fresh state holding the previous phase's parameters (or the first phase's init_from)."""
+    import jax
+
+    state = programs.init(_stack_keys(pipeline.members))
+    state = state.replace(opt_state=_with_scales(pipeline, state.opt_state))
+    latest = ckpt.latest_step() if resuming else None
+    if latest is not None:
+        state, _ = ckpt.restore(jax.eval_shape(lambda: state), latest)
+        return state, latest
+    init = prev_params
+    if init is None and pipeline.phases[k].recipe.init_from is not None:
+        one = runs.init_params(programs.exp)
+        init = jax.tree.map(lambda x: jax.numpy.stack([x] * len(pipeline.members)), one)
+    if init is not None:
+        opt = _with_scales(pipeline, jax.jit(jax.vmap(programs.optimizer.init))(init))
+        state = state.replace(params=init, opt_state=opt)
+    return state, 0
+
+
+def _log_chunk(metrics, n, dt, now, k, u, labels, logs, base_steps, base_updates) -> None:
+    """One row per update of the chunk just run (metrics leaves [n, members, ...]) in every
+    member's log, env steps and update numbers carried on across phases."""
+    for si, s in enumerate(labels):
+        for i in range(n):
+            row = _row(metrics, i, si, dt / n)
+            base_steps[s] += row.pop("batch_env_steps")
+            base_updates[s] += 1
+            logs[s].log({"phase": float(k), "phase_update": float(u + i + 1), "update": base_updates[s],
+                         "env_steps": base_steps[s], "time_s": now, **row})  # fmt: skip
 
 
 def _pct(v):
