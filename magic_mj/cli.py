@@ -548,6 +548,18 @@ def _quiet_closed_loop(hook):
     return quiet
 
 
+def _empty_override_flag(argv: list[str]) -> str | None:
+    """The first `--*-override` flag given with no key=value after it (the parser would take it as
+    "no overrides" and start a default run), else None."""
+    for i, tok in enumerate(argv):
+        flag = tok.split("=", 1)[0]
+        if flag.startswith("--") and flag.endswith("-override") and "=" not in tok:
+            nxt = argv[i + 1] if i + 1 < len(argv) else None
+            if nxt is None or nxt.startswith("--"):
+                return flag
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not getattr(sys.unraisablehook, "magic_mj_quiet", False):
@@ -560,6 +572,11 @@ def main(argv: list[str] | None = None) -> int:
         from magic_mj.render import ensure_headless_gl
 
         ensure_headless_gl()
+    empty = _empty_override_flag(argv)
+    if empty:
+        print(f"magic-mj {argv[0]}: error: {empty} needs at least one key=value after it; nothing was run",
+              file=sys.stderr)  # fmt: skip
+        return 2
     args = _parse(argv)
     handler = next(fn for cls, fn in COMMANDS.values() if isinstance(args, cls))
     _setup_jax()

@@ -18,6 +18,8 @@ from tests.cli_util import main_in_process
     (("train", "--num-env", "3"), ["--num-env", "perhaps you meant --num-envs"], []),
     (("evall",), ["evall", "train", "select-checkpoint"], []),
     (("eval", "--mode", "x"), ["'both'", "'deterministic'"], []),
+    (("train", "--task", "toy-comm", "--task-override", "--out", "r"), ["--task-override needs at least one key=value"], []),
+    (("eval", "--policy", "random", "--task", "toy-comm", "--train-override"), ["--train-override needs"], []),
 ])  # fmt: skip
 def test_argument_errors_are_one_line(capsys, args, shown, hidden):
     rc, out, err = main_in_process(capsys, *args)
