@@ -184,10 +184,13 @@ def run_magic_mj(export_dir, episodes: int, *, barrier: bool, deterministic: boo
 
 
 def run_magic_mj_from(export_dir, starts: np.ndarray, balls: np.ndarray | None, *, barrier: bool, deterministic: bool,
-                      seed: int = 0, batch: int = 50, run=None):  # fmt: skip
+                      seed: int = 0, batch: int = 50, run=None, episode_seeds=None):  # fmt: skip
     """magic_mj's episodes of the exported policy from given starts: robot poses [E, n, 3] and the
     ball's (x, y) [E, 2] (soccer; None otherwise), one MJX episode each (`env.place`); metrics
-    [E] per name as `run_magic_mj`."""
+    [E] per name as `run_magic_mj`. episode_seeds [E] (ints): each episode's JAX key is
+    `episode_key(seed, its seed)`, so an episode's random draws (the MAGIC Scheduler's graphs,
+    sampled even when greedy) do not depend on the batch it runs in or on the episodes beside it;
+    None: one key per wave of `batch` episodes (as before issue 35's gap study)."""
     import jax
     import jax.numpy as jnp
 
@@ -225,16 +228,47 @@ def run_magic_mj_from(export_dir, starts: np.ndarray, balls: np.ndarray | None, 
         (states, _, _, _), qpos = jax.lax.scan(body, init, jax.random.split(k_run, env.max_steps))
         return states.metrics, jnp.swapaxes(qpos, 0, 1)
 
-    keys = jax.random.split(jax.random.key(seed), waves)
+    def one(key, poses, ball):  # one episode from its own key: a batch of 1
+        k_reset, k_run = jax.random.split(key)
+        states = env.place(k_reset, poses, ball) if ball is not None else env.place(k_reset, poses)
+        states = jax.tree.map(lambda a: a[None], states)
+        init = (states, actor.init(1), jnp.zeros(1, bool), jnp.zeros(1))
+        (states, _, _, _), qpos = jax.lax.scan(body, init, jax.random.split(k_run, env.max_steps))
+        return jax.tree.map(lambda a: a[0], states.metrics), qpos[:, 0]
+
+    @jax.jit
+    def wave_own(keys, poses, ball):
+        if ball is None:
+            metrics, qpos = jax.vmap(lambda k, p: one(k, p, None))(keys, poses)
+        else:
+            metrics, qpos = jax.vmap(one)(keys, poses, ball)
+        return metrics, qpos
+
     parts = []
-    for w in range(waves):
-        sl = slice(w * batch, (w + 1) * batch)
-        parts.append(jax.device_get(wave(keys[w], starts[sl], None if balls is None else balls[sl])))
+    if episode_seeds is not None:
+        own = np.asarray(episode_seeds, np.int64)
+        own = np.concatenate([own, np.repeat(own[-1:], pad)]) if pad else own
+        for w in range(waves):
+            sl = slice(w * batch, (w + 1) * batch)
+            keys = jnp.stack([episode_key(seed, int(e)) for e in own[sl]])
+            parts.append(jax.device_get(wave_own(keys, starts[sl], None if balls is None else balls[sl])))
+    else:
+        keys = jax.random.split(jax.random.key(seed), waves)
+        for w in range(waves):
+            sl = slice(w * batch, (w + 1) * batch)
+            parts.append(jax.device_get(wave(keys[w], starts[sl], None if balls is None else balls[sl])))
     metrics = {k: np.concatenate([p[0][k] for p in parts])[:n_ep] for k in parts[0][0]}
     qpos = np.concatenate([p[1] for p in parts])[:n_ep]
     qpos = qpos.reshape(n_ep, -1, qpos.shape[-1])
     metrics.update(trajectory_robotarium_counts(env, qpos, metrics["control_steps"]))
     return metrics
+
+
+def episode_key(seed: int, episode_seed: int):
+    """The JAX key of the MJX episode of `episode_seed` in a check of base `seed`."""
+    import jax
+
+    return jax.random.fold_in(jax.random.key(seed), episode_seed)
 
 
 def trajectory_robotarium_counts(env, qpos: np.ndarray, control_steps: np.ndarray, profile: str = SIMULATOR_PROFILE):
@@ -350,7 +384,8 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
         same = same_trajectory_counts([res.pop("replay") for res in sim])
         starts = np.array([r["start"] for r in sim])
         balls = np.array([r["ball_start"] for r in sim]) if sim[0].get("ball_start") is not None else None
-        mj = run_magic_mj_from(path, starts, balls, barrier=bool(barrier), deterministic=deterministic, seed=seed, run=run)
+        mj = run_magic_mj_from(path, starts, balls, barrier=bool(barrier), deterministic=deterministic, seed=seed, run=run,
+                               episode_seeds=[r["seed"] for r in sim])  # fmt: skip
         summary.update(rows=compare(sim, mj), paired=paired(sim, mj), same_trajectories=same)
         summary["per_episode"] = [{"seed": r["seed"], "robotarium": float(r["success"]), "magic_mj": float(m),
                                    "init_iterations": r["init_iterations"], **{k: r["errors"][k] for k, _, _ in KEYS}}

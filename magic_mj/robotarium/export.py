@@ -148,6 +148,7 @@ def task_config(env) -> dict:
             "wheel_radius": robot.WHEEL_RADIUS, "axle_length": robot.AXLE_LENGTH, "max_wheel_speed": robot.MAX_WHEEL_SPEED,
             "max_linear_speed": robot.MAX_LINEAR_SPEED, "max_turn_rate": robot.MAX_TURN_RATE,
             "diameter": robot.ROBOT_DIAMETER, "control_dt": robot.CONTROL_DT, "arena_bounds": list(robot.ARENA_BOUNDS),
+            "motor": motor_config(env),
         },
     }  # fmt: skip
     if isinstance(env, Soccer):
@@ -176,6 +177,18 @@ def task_config(env) -> dict:
     else:
         raise ExportError(f"task {env.name!r} is not a soccer or pursuit task")
     return out
+
+
+def motor_config(env) -> dict:
+    """The planar MJX robot's wheel response as `world.motor_step` takes it (`world.MOTOR_FIELDS`):
+    mass [kg], yaw inertia [kg m^2], motor gain [N/(m/s)] and traction limit [N] per wheel, physics
+    substeps per control step. None for a scene of another fidelity than "planar" (the wheeled
+    robot's tyres are another model)."""
+    if env.cfg.fidelity != "planar":
+        return None
+    p = env.cfg.params
+    return {"mass": float(p.robot_mass), "inertia_z": float(p.inertia_z()), "gain": float(p.motor_gain),
+            "force_limit": float(p.force_limit()), "substeps": int(env.scene.config.n_substeps)}  # fmt: skip
 
 
 def _plain(v):
@@ -209,6 +222,7 @@ def export_robotarium(
     seed: int = 0,
     profile: str | None = None,
     start_spacing: float | None = None,
+    motor_model: bool = True,
 ) -> pathlib.Path:
     """Write the Robotarium experiment of `run` (a run directory or exported policy) into `out`:
     exactly `EXPORT_FILES` (a file of another name already there is left alone).
@@ -218,7 +232,11 @@ def export_robotarium(
     greedy actions (else sampled); seed: the episode's (every RNG of the run); profile: the
     Robotarium release whose constants convert wheel speeds to (v, w) (default
     `feasibility.DEFAULT_PROFILE`); start_spacing: soccer's start-spacing rule in m (None: the
-    run's, or `EXPORT_START_SPACING` where it has none; 0: off).
+    run's, or `EXPORT_START_SPACING` where it has none; 0: off); motor_model: the commands the
+    experiment sends are the speeds magic_mj's planar robot reaches under the clipped wheel
+    commands (`world.motor_step`: its motors' lag, about 31 ms forward and 17 ms in yaw), and its
+    observed velocities the modelled ones, so that V2's kinematic unicycles move as the MJX robots
+    the policy was trained on (off: the clipped command itself, as before issue 35's gap study).
     """
     from magic_mj import runs
     from magic_mj.learn import checkpoint as ckpt_lib
@@ -256,7 +274,7 @@ def export_robotarium(
         "policy": policy_config(recipe, loaded.policy, loaded.env),
         "robotarium": ra,
         "weights": layout,
-        "run": {"seed": int(seed), "deterministic": bool(deterministic),
+        "run": {"seed": int(seed), "deterministic": bool(deterministic), "motor_model": bool(motor_model),
                 "barrier": {"enabled": bool(barrier), "trained_with": bool(trained_barrier), "config": bcfg.to_dict()}},  # fmt: skip
         "source": {"run": str(run_dir.resolve()), "step": step, "task": recipe.task, "method": recipe.method,
                    "task_overrides": overrides},  # fmt: skip

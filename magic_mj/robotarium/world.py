@@ -19,7 +19,11 @@ GRITSbots on the testbed); this module supplies what magic_mj's MJX task adds ar
   ball). Each 0.033 s control step is `substeps` ball steps with the robots moving linearly
   between the poses the Robotarium reports;
 - pursuit's prey: a stationary point drawn on the figure (`pursuit-N`), or a scripted Robotarium
-  robot that flees (`pursuit-evade-N`).
+  robot that flees (`pursuit-evade-N`);
+- the response of magic_mj's robots (`motor_step`): the MJX robots the policy was trained on reach
+  a new wheel command with their motors' lag (time constants about 31 ms forward, 17 ms in yaw);
+  the Robotarium simulator's unicycles follow a command at once. main.py sends the speeds the MJX
+  robot would have and observes them as MJX observes its robots' velocities.
 
 Shapes: poses [n_robots, 3] (x, y, yaw); vels [n_robots, 3] world-frame (vx, vy, yaw rate);
 wheels [n, 2] (left, right) rad/s; observations [n_agents, obs_size].
@@ -72,6 +76,43 @@ def rotate_to_frame(poses, vectors):
     vectors = np.broadcast_to(vectors, (poses.shape[0], *vectors.shape[-2:]))
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
     return np.stack([c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
+
+
+MOTOR_FIELDS = ("mass", "inertia_z", "gain", "force_limit", "substeps")
+"""Keys of CONFIG["task"]["robot"]["motor"]: the planar MJX robot's mass [kg], yaw inertia
+[kg m^2], wheel motor gain [N/(m/s)] and traction limit [N] per wheel, physics substeps per
+control step."""
+
+
+def motor_step(state, wheels, motor, wheel_radius, axle_length, dt):
+    """The body speeds of magic_mj's planar MJX robot (`magic_mj.scene`: per wheel a velocity servo
+    on its ground speed, traction = gain x (r x wheel - ground speed), capped at the traction
+    limit; MJX's implicitfast substeps) over one control step of `dt` s holding `wheels` [n, 2]
+    (left, right) rad/s.
+
+    state: [n, 2] (forward speed [m/s], yaw rate [rad/s]) at the step's start (the robot's side
+    slip, damped in ~3 ms by its tyres, is taken as 0). Returns (state at the step's end [n, 2],
+    the unicycle command [n, 2] (v [m/s], w [rad/s]) that moves a kinematic unicycle as far and
+    turns it as much in `dt` as the MJX robot: the mean of the substeps' speeds, since MuJoCo
+    moves each substep at its new speed)."""
+    k = int(motor["substeps"])
+    h = dt / k
+    m, inertia, g, f_max = motor["mass"], motor["inertia_z"], motor["gain"], motor["force_limit"]
+    half = axle_length / 2
+    target = wheel_radius * np.asarray(wheels, np.float64)  # [n, 2] wheel ground speeds commanded
+    u, w = np.asarray(state, np.float64)[:, 0].copy(), np.asarray(state, np.float64)[:, 1].copy()
+    u_sum, w_sum = np.zeros_like(u), np.zeros_like(w)
+    for _ in range(k):
+        # MJX's implicitfast substep: the wheel forces at the substep's start, capped at the
+        # traction limit, accelerate the robot through its mass and inertia plus h x the servos'
+        # damping (gain per wheel; MJX keeps it where the cap binds, and keeps the full matrix,
+        # where C MuJoCo 4.0.1 keeps only its diagonal, so this matches MJX, not C MuJoCo, at
+        # headings off the axes).
+        force = np.clip(g * (target - np.stack([u - half * w, u + half * w], axis=1)), -f_max, f_max)
+        u = u + h * (force[:, 0] + force[:, 1]) / (m + 2 * h * g)
+        w = w + h * half * (force[:, 1] - force[:, 0]) / (inertia + 2 * h * g * half * half)
+        u_sum, w_sum = u_sum + u, w_sum + w
+    return np.stack([u, w], axis=1), np.stack([u_sum / k, w_sum / k], axis=1)
 
 
 class World:

@@ -14,7 +14,9 @@ the policy (numpy_policy.py, the trained network's forward pass) reads the task'
 figure) and chooses wheel speeds for its robots; the scripted robots get theirs from the task; the
 barrier certificate the policy was trained with (barrier.py) filters all of them when enabled; each
 wheel is clipped to the limit as magic_mj's robots are, and the result goes out as unicycle
-commands (v, w). The ball is placed in front of attacker 0 where the initialization left it.
+commands (v, w): with CONFIG["run"]["motor_model"] the speeds magic_mj's robot reaches under those
+wheels in the step (its motors' lag, world.motor_step), so that the simulator's kinematic robots
+move as the ones the policy was trained on. The ball is placed in front of attacker 0 where the initialization left it.
 Every random draw (the start, the policy, the simulator's initialization and noise) is seeded by
 the episode's seed, so one seed gives one episode.
 """
@@ -175,18 +177,22 @@ def settle(r, intended, slot, limit=SETTLE_LIMIT):
 
 
 def run_episode(seed=None, show_figure=True, sim_in_real_time=True, use_barrier=None, deterministic=None,
-                record=False, initialize=True, max_iterations=None, report=True):  # fmt: skip
+                record=False, initialize=True, max_iterations=None, report=True, motor_model=None):  # fmt: skip
     """One episode on the Robotarium. use_barrier: True/False (the trained certificate, barrier.py)
     or "rps" (the simulator's own `create_uni_barrier_certificate_with_boundary` with its V2
     defaults, on the (v, w) commands, for comparison); initialize: drive the robots from the
     chargers to the start first (the testbed always does). Returns the task's metrics, the
     decisions taken, the iterations run, the initialization's iterations, the simulator's error
     counts, the start poses [n, 3] the robots reached and the ball's start, and (record) the poses
-    [T+1, n, 3] and commands [T, n, 2] (v, w) it saw."""
+    [T+1, n, 3] and commands [T, n, 2] (v, w) it saw. motor_model (default CONFIG["run"]): send
+    the speeds magic_mj's robot reaches under the clipped wheels (`world.motor_step`) instead of
+    the clipped command, and observe the modelled velocities, as the MJX robots' are observed."""
     run = CONFIG["run"]
     seed = run["seed"] if seed is None else seed
     use_barrier = run["barrier"]["enabled"] if use_barrier is None else use_barrier
     deterministic = run["deterministic"] if deterministic is None else deterministic
+    rb = CONFIG["task"]["robot"]
+    motor = rb.get("motor") if (run.get("motor_model", False) if motor_model is None else motor_model) else None
     bfields = run["barrier"]["config"]
     barrier_cfg = barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])}) if use_barrier is True else None
     rps_barrier = None
@@ -213,11 +219,15 @@ def run_episode(seed=None, show_figure=True, sim_in_real_time=True, use_barrier=
     last_wheels = np.zeros((world.n_agents, 2))
     vels = np.zeros((n, 3))
     uni = np.zeros((2, n))
+    motor_state = np.zeros((n, 2))  # the modelled robots' (forward speed, yaw rate), at rest after the initialization
     prev, t, it, start = None, 0, 0, None
     trace_poses, trace_cmds = [], []
     for it in range(total + 1):
         poses = (np.array(r.get_poses())[:, slot] if first is None else first).T.copy()
         first = None
+        if motor is not None:  # the modelled velocities, world frame, as MJX observes its robots'
+            speed, turn = motor_state[:, 0], motor_state[:, 1]
+            vels = np.stack([speed * np.cos(poses[:, 2]), speed * np.sin(poses[:, 2]), turn], axis=1)
         if start is None:  # where the initialization left the robots: the episode starts here
             start = poses.copy()
             world.start(start)
@@ -239,11 +249,17 @@ def run_episode(seed=None, show_figure=True, sim_in_real_time=True, use_barrier=
             cmd = wheels_of(policy.act(out, rng, deterministic))
             t += 1
         clipped = command(world, poses, cmd, barrier_cfg)
-        uni = to_unicycle(clipped)
+        if motor is not None:
+            motor_state, body = world_lib.motor_step(motor_state, clipped, motor, rb["wheel_radius"], rb["axle_length"],
+                                                     rb["control_dt"])  # fmt: skip
+            uni = threshold(body.T)
+        else:
+            uni = to_unicycle(clipped)
         if rps_barrier is not None:
             uni = threshold(rps_barrier(uni, poses.T.copy()))
         last_wheels = clipped[np.maximum(world.agent_robot, 0)] * (world.agent_robot >= 0)[:, None]
-        vels = np.stack([uni[0] * np.cos(poses[:, 2]), uni[0] * np.sin(poses[:, 2]), uni[1]], axis=1)
+        if motor is None:
+            vels = np.stack([uni[0] * np.cos(poses[:, 2]), uni[0] * np.sin(poses[:, 2]), uni[1]], axis=1)
         if record:
             trace_cmds.append(uni.T.copy())
         r.set_velocities(slot, uni.copy())  # our robot i is the simulator's robot slot[i]
