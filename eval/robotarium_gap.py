@@ -14,6 +14,10 @@ under interchangeable physics, without the Robotarium's initialization:
   C MuJoCo scene (only with mujoco robots).
 
     python -m eval.robotarium_gap --export /tmp/exp --seeds 0 100 --variants kinematic/world mujoco/mujoco
+    python -m eval.robotarium_gap --export /tmp/exp --seeds 0 40 --variants lagged/world lagged/world/alt
+
+(a variant "robots/ball/alt" plays the same start with the policy's draws from another Generator:
+how often the Scheduler's draws alone change an episode's outcome)
 
 prints per variant the success rate and the paired differences. Times: a few seconds an episode.
 C MuJoCo is not MJX for these robots: its implicitfast step keeps only the diagonal of the wheels'
@@ -71,9 +75,11 @@ FAR = np.array([0.0, 5.0])
 """m: where the MuJoCo ball is parked when the virtual ball plays (outside every wall)."""
 
 
-def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iterations=None):
+def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iterations=None, draws=None):
     """One episode of the exported experiment `main` (its module) from the task's intended start
-    of `seed`, robots and ball as the module docstring says. -> dict of the outcome, decisions."""
+    of `seed`, robots and ball as the module docstring says; the policy's random draws (the
+    Scheduler's graphs) continue the seed's Generator, or come from `default_rng(draws)` when given
+    (the same start with other draws). -> dict of the outcome, decisions."""
     import mujoco
 
     cfg = main.CONFIG
@@ -81,6 +87,8 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
     world = main.world_lib.make(cfg["task"])
     poses = world.reset(rng)
     world.start(poses)
+    if draws is not None:
+        rng = np.random.default_rng(draws)
     run = cfg["run"]
     bfields = run["barrier"]["config"]
     barrier_cfg = main.barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])}) if run["barrier"]["enabled"] else None
@@ -157,8 +165,8 @@ def main(argv=None):
     for seed in range(*a.seeds):
         row = []
         for v in a.variants:
-            r, b = v.split("/")
-            e = episode(main_mod, seed, r, b, physics)
+            r, b, *alt = v.split("/")  # "robots/ball[/alt]": alt, the policy's draws from another Generator
+            e = episode(main_mod, seed, r, b, physics, draws=10**6 + seed if alt else None)
             res[v].append(e)
             row.append(f"{v}={e['outcome']}:{e['decisions']}")
         print(seed, *row, flush=True)

@@ -9,7 +9,8 @@ trajectories alike.
 (initialization on), started episodes, success in V2 and in MJX from the same starts, the paired
 difference, MJX from its own draws, the errors by kind, the initialization's iterations.
 
-    python -m eval.robotarium_table --v2 docs/results/robotarium/v2-soccer-3v2-magic-cbf-400.json
+    python -m eval.robotarium_table --v2 docs/results/robotarium/v2-soccer-3v2-magic-cbf-400.json \
+        docs/results/robotarium/v2-soccer-3v2-magic-cbf-motor-400.json
 """
 
 from __future__ import annotations
@@ -44,14 +45,15 @@ def pct(stats: dict) -> str:
 
 
 def v2_table(results: list[dict]) -> list[str]:
-    head = ["policy", "barrier", "episodes", "started", "success in V2", "MJX, same starts", "V2 - MJX (paired)",
+    head = ["policy", "barrier", "V2 commands", "episodes", "started", "success in V2", "MJX, same starts", "V2 - MJX (paired)",
             "MJX, own draws", "hard errors (boundary / collision)", "actuator warnings", "initialization iterations"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         rows, p, i = r["rows"], r["paired"], r["init_iterations"]
         own = r.get("magic_mj_own_draws", {}).get("success")
         hard = f"{rows['boundary_errors']['robotarium']['total']:.0f} / {rows['collision_errors']['robotarium']['total']:.0f}"
-        cells = [f"{r['task']} {r['method']}", "on" if r["barrier"] else "off", str(r["episodes"]),
+        commands = "MJX robot's speeds" if r.get("motor_model") else "clipped command"
+        cells = [f"{r['task']} {r['method']}", "on" if r["barrier"] else "off", commands, str(r["episodes"]),
                  f"{r['started']} ({100 * r['started'] / r['episodes']:.0f}%)", pct(rows["success"]["robotarium"]),
                  pct(rows["success"]["magic_mj"]), f"{100 * p['difference']:+.1f} +- {100 * p['difference_se']:.1f} points",
                  pct(own) if own else "", hard, f"{rows['actuator_errors']['robotarium']['total']:.0f}",

@@ -64,7 +64,11 @@ def run_mjx(export, log, out, seeds=None) -> dict:
     mj = check.run_magic_mj_from(export, starts, balls, barrier=config["run"]["barrier"]["enabled"],
                                  deterministic=config["run"]["deterministic"], episode_seeds=[r["seed"] for r in sim])  # fmt: skip
     summary = {
-        "export": str(export), "episodes": len(rows), "started": len(sim), "seeds": [keep[0], keep[-1]],
+        "export": str(export), "task": config["task"]["name"], "method": config["policy"]["method"],
+        "barrier": bool(config["run"]["barrier"]["enabled"]), "deterministic": bool(config["run"]["deterministic"]),
+        "motor_model": bool(config["run"].get("motor_model", False)),
+        "start_spacing": config["task"].get("soccer", {}).get("start_spacing"), "mjx_keys": "check.episode_key(0, seed)",
+        "episodes": len(rows), "started": len(sim), "seeds": [keep[0], keep[-1]],
         "not_started_seeds": [r["seed"] for r in rows if not r["started"]],
         "hard_errors": {k: int(sum(r["errors"][k] for r in sim)) for k, _, _ in check.KEYS},
         "init_iterations": {"mean": float(np.mean([r["init_iterations"] for r in sim])),

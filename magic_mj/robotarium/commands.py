@@ -34,6 +34,9 @@ class ExportRobotarium:
     profile: str | None = None
     """Robotarium release whose wheel radius, base length and limit threshold the commands
     (magic_mj.feasibility.PROFILES; default: the one the testbed checks by)."""
+    no_motor_model: bool = False
+    """Send the clipped wheel command itself (the simulator's unicycles follow it at once) instead
+    of the speeds magic_mj's MJX robot reaches under it (its motors' lag; world.motor_step)."""
 
 
 def cmd_export_robotarium(a: ExportRobotarium) -> int:
@@ -41,7 +44,8 @@ def cmd_export_robotarium(a: ExportRobotarium) -> int:
 
     barrier = {"as-trained": None, "on": True, "off": False}[a.barrier]
     path = export.export_robotarium(a.run, a.out, step=a.step, barrier=barrier, deterministic=not a.stochastic,
-                                    seed=a.seed, profile=a.profile, start_spacing=a.start_spacing)  # fmt: skip
+                                    seed=a.seed, profile=a.profile, start_spacing=a.start_spacing,
+                                    motor_model=not a.no_motor_model)  # fmt: skip
     print(export.instructions(path, export.load_config(path)))
     print(json.dumps({"out": str(path), "files": list(export.EXPORT_FILES)}))
     return 0

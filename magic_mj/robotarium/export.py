@@ -336,5 +336,5 @@ def instructions(dest: pathlib.Path, config: dict) -> str:
 - Run locally: install the Robotarium simulator V2 from its repository (git clone
   https://github.com/robotarium/robotarium_python_simulator && pip install ./robotarium_python_simulator),
   then `python main.py` in {dest} (`--fast`, `--no-figure`, `--seed N`, `--max-iterations N`).
-- Settings: experiment_config.py, CONFIG["run"]: seed, deterministic, barrier.enabled ({'on' if config['run']['barrier']['enabled'] else 'off'}).
+- Settings: experiment_config.py, CONFIG["run"]: seed, deterministic, barrier.enabled ({'on' if config['run']['barrier']['enabled'] else 'off'}), motor_model ({'on' if config['run'].get('motor_model') else 'off'}).
 - Check against magic_mj's own evaluation: magic-mj robotarium-check --export {dest} --episodes 100"""
