@@ -24,7 +24,11 @@ def main() -> int:
     import magic_mj
     from magic_mj.pettingzoo import MagicMJParallelEnv
 
-    tasks = (("soccer-3v2", {"max_steps": 6}), ("pursuit-5", {"kind": "discrete", "max_steps": 20}), ("grid-pp-easy", {}))
+    tasks = (
+        ("soccer-3v2", {"max_steps": 6}),
+        ("pursuit-5", {"kind": "discrete", "max_steps": 20}),
+        ("grid-pp-easy", {}),
+    )
     for task, overrides in tasks:
         base = magic_mj.make(task, **overrides)
         env = MagicMJParallelEnv(base)

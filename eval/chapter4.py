@@ -75,7 +75,10 @@ def multitask_table(runs: list[dict], metric: str, thesis: dict, lower_is_better
     for r in runs:
         by_method[method_name(r["recipe"])].append(r)
     labels = sorted({t["label"] for r in runs for t in r["recipe"]["tasks"]})
-    lines = ["| method | seeds | env steps | " + " | ".join(labels) + " | avg |", "|---" * (len(labels) + 4) + "|"]
+    lines = [
+        "| method | seeds | env steps | " + " | ".join(labels) + " | avg |",
+        "|---" * (len(labels) + 4) + "|",
+    ]
     table = {}
     for method, rs in sorted(by_method.items()):
         cells, entry = [], {"seeds": len(rs), "runs": [str(r["dir"]) for r in rs]}
@@ -87,7 +90,9 @@ def multitask_table(runs: list[dict], metric: str, thesis: dict, lower_is_better
             cells.append(fmt(m, se, scale, unit) + ("" if th is None else f" (thesis {th[0]} +- {th[1]})"))
         entry["env_steps"] = max(r["rows"][-1]["env_steps"] for r in rs if r["rows"])
         table[method] = entry
-        lines.append(f"| {method} | {len(rs)} | {entry['env_steps'] / 1e6:.1f}M | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {method} | {len(rs)} | {entry['env_steps'] / 1e6:.1f}M | " + " | ".join(cells) + " |"
+        )
     return lines, table
 
 
@@ -123,7 +128,10 @@ def zeroshot_table(runs: list[dict], metric: str, thesis: dict, scale=1.0, unit=
         if zs.is_file():
             by_method[method_name(r["recipe"])].append(json.loads(zs.read_text()))
     labels = sorted({lb for zs in (z for rs in by_method.values() for z in rs) for lb in zs["tasks"]})
-    lines = ["| method | seeds | batches x episodes | " + " | ".join(labels) + " |", "|---" * (len(labels) + 3) + "|"]
+    lines = [
+        "| method | seeds | batches x episodes | " + " | ".join(labels) + " |",
+        "|---" * (len(labels) + 3) + "|",
+    ]
     table, curves = {}, {}
     for method, zss in sorted(by_method.items()):
         cells, entry = [], {"seeds": len(zss)}
@@ -137,7 +145,11 @@ def zeroshot_table(runs: list[dict], metric: str, thesis: dict, scale=1.0, unit=
             curves[(method, lb)] = [sum(c) / len(c) for c in zip(*[g["curve"] for g in got], strict=True)]
             cells.append(fmt(m, se, scale, unit) + ("" if th is None else f" (thesis {th[0]} +- {th[1]})"))
         table[method] = entry
-        lines.append(f"| {method} | {len(zss)} | {zss[0]['batches']} x {zss[0]['episodes']} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {method} | {len(zss)} | {zss[0]['batches']} x {zss[0]['episodes']} | "
+            + " | ".join(cells)
+            + " |"
+        )
     return lines, table, curves
 
 

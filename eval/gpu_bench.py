@@ -48,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=40, help="steps per timed call")
     ap.add_argument("--cpu-steps", type=int, default=1000)
     ap.add_argument("--only", default="", help="comma-separated indices into the plan")
-    ap.add_argument("--batch", type=int, default=None, help="run every row at this batch instead (smoke tests)")
+    ap.add_argument(
+        "--batch", type=int, default=None, help="run every row at this batch instead (smoke tests)"
+    )
     args = ap.parse_args(argv)
     plan = PLAN if not args.only else [PLAN[int(i)] for i in args.only.split(",")]
     if args.batch is not None:
@@ -57,19 +59,31 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for scene, fid, batch, phys in plan:
         if time.time() - t0 > args.budget:
-            print(f"budget reached; skipping {scene} {fid} {batch} {'physics' if phys else 'task'}", flush=True)
+            print(
+                f"budget reached; skipping {scene} {fid} {batch} {'physics' if phys else 'task'}", flush=True
+            )
             continue
         t = time.time()
         try:
-            r = bench.as_dict(bench.run(scene, fid, batch, args.steps, physics_only=phys, cpu_steps=args.cpu_steps))
+            r = bench.as_dict(
+                bench.run(scene, fid, batch, args.steps, physics_only=phys, cpu_steps=args.cpu_steps)
+            )
         except Exception as e:  # keep going: one failed config must not lose the others
-            r = {"scene": scene, "fidelity": fid, "batch": batch, "mode": "physics" if phys else "task", "error": repr(e)}
+            r = {
+                "scene": scene,
+                "fidelity": fid,
+                "batch": batch,
+                "mode": "physics" if phys else "task",
+                "error": repr(e),
+            }
         r["wall_s"] = round(time.time() - t, 1)
         rows.append(r)
         with open(args.out, "a") as f:
             f.write(json.dumps(r) + "\n")
         print(json.dumps(r), flush=True)
-    print(f"\n{'scene':12} {'fid':8} {'batch':>6} {'mode':8} {'compile s':>9} {'ctrl steps/s':>14} {'env steps/s':>12} {'C MuJoCo/s':>10}")
+    print(
+        f"\n{'scene':12} {'fid':8} {'batch':>6} {'mode':8} {'compile s':>9} {'ctrl steps/s':>14} {'env steps/s':>12} {'C MuJoCo/s':>10}"
+    )
     for r in rows:
         if "error" in r:
             print(f"{r['scene']:12} {r['fidelity']:8} {r['batch']:>6} {r['mode']:8} ERROR {r['error'][:60]}")

@@ -59,7 +59,9 @@ def parse_sets(items: list[str], config: dict) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in config:
-            raise SystemExit(f"peer_ippo: --set {item!r}: expected KEY=VALUE with KEY one of {sorted(config)}")
+            raise SystemExit(
+                f"peer_ippo: --set {item!r}: expected KEY=VALUE with KEY one of {sorted(config)}"
+            )
         out[key] = yaml.safe_load(value)
     return out
 
@@ -130,9 +132,13 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--recipe", required=True, help="train/*.toml whose task and task_overrides IPPO trains on")
+    ap.add_argument(
+        "--recipe", required=True, help="train/*.toml whose task and task_overrides IPPO trains on"
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--total-steps", type=int, required=True, help="env steps per run (decision steps x envs)")
+    ap.add_argument(
+        "--total-steps", type=int, required=True, help="env steps per run (decision steps x envs)"
+    )
     ap.add_argument("--out", required=True)
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override a JaxMARL config key")
     args = ap.parse_args(argv)

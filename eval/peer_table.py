@@ -16,7 +16,11 @@ import json
 import math
 import pathlib
 
-LEARNERS = (("ippo", "JaxMARL IPPO (FF)"), ("nocomm", "magic_mj no-comm PPO"), ("magic", "magic_mj MAGIC PPO"))
+LEARNERS = (
+    ("ippo", "JaxMARL IPPO (FF)"),
+    ("nocomm", "magic_mj no-comm PPO"),
+    ("magic", "magic_mj MAGIC PPO"),
+)
 METRICS = ("success", "steps_taken", "return")
 
 

@@ -55,7 +55,11 @@ def _ball_roll(sc, ph, cpu):
     _, vm, _, vc = _twin_run(ph, cpu, ps.replace(qvel=qvel), np.zeros((100, 5, 2), np.float32))
     a = sc.ball_qvel_adr
     speed = {"mjx": np.linalg.norm(vm[:, a : a + 2], axis=1), "c": np.linalg.norm(vc[:, a : a + 2], axis=1)}
-    return {f"ball_speed_{t}_{k}": round(float(v[i]), 4) for k, v in speed.items() for t, i in (("1s", 29), ("3.3s", 99))}
+    return {
+        f"ball_speed_{t}_{k}": round(float(v[i]), 4)
+        for k, v in speed.items()
+        for t, i in (("1s", 29), ("3.3s", 99))
+    }
 
 
 def _ball_wall(sc, ph):
@@ -74,7 +78,10 @@ def _ball_wall(sc, ph):
 
     y0 = 0.7 + jnp.linspace(0.0, v * h, 8, endpoint=False)
     depth = np.asarray(jax.jit(jax.vmap(run))(y0)) + r - robot.ARENA_BOUNDS[3]
-    return {"ball_past_wall_2ms_mm_max": round(1000 * float(depth.max()), 1), "v_times_h_mm": round(1000 * v * h, 1)}
+    return {
+        "ball_past_wall_2ms_mm_max": round(1000 * float(depth.max()), 1),
+        "v_times_h_mm": round(1000 * v * h, 1),
+    }
 
 
 def _drive(sc, ph, cpu):

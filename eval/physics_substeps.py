@@ -42,7 +42,13 @@ def pose(sc, d, i):
     if sc.fidelity == "planar":
         return d.qpos[a : a + 3].copy()
     q = d.qpos[a + 3 : a + 7]
-    return np.array([d.qpos[a], d.qpos[a + 1], np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))])
+    return np.array(
+        [
+            d.qpos[a],
+            d.qpos[a + 1],
+            np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2)),
+        ]
+    )
 
 
 def vel(sc, d, i):
@@ -91,7 +97,10 @@ def measure(fidelity: str, substeps: int) -> dict:
         mujoco.mj_forward(sc.model, d)
         for _ in range(20 * substeps):
             mujoco.mj_step(sc.model, d)
-            past = max(past, float(d.qpos[sc.ball_qpos_adr + 1]) + sc.config.params.ball_radius - robot.ARENA_BOUNDS[3])
+            past = max(
+                past,
+                float(d.qpos[sc.ball_qpos_adr + 1]) + sc.config.params.ball_radius - robot.ARENA_BOUNDS[3],
+            )
     # Random held commands: the fastest robot speed seen.
     rng = np.random.default_rng(0)
     d = poses_qpos(sc, spread, (0.3, 0.3))

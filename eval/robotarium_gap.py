@@ -68,7 +68,13 @@ def _read(scene, data):
     return poses, vels, ball, ball_v
 
 
-MOTOR = {"mass": 0.25, "inertia_z": 0.5 * 0.25 * 0.055**2, "gain": 4.0, "force_limit": 0.25 * 9.81 / 2, "substeps": 3}
+MOTOR = {
+    "mass": 0.25,
+    "inertia_z": 0.5 * 0.25 * 0.055**2,
+    "gain": 4.0,
+    "force_limit": 0.25 * 9.81 / 2,
+    "substeps": 3,
+}
 """magic_mj.robot.PhysicalParams' defaults as `world.motor_step` takes them."""
 
 FAR = np.array([0.0, 5.0])
@@ -91,7 +97,11 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
         rng = np.random.default_rng(draws)
     run = cfg["run"]
     bfields = run["barrier"]["config"]
-    barrier_cfg = main.barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])}) if run["barrier"]["enabled"] else None
+    barrier_cfg = (
+        main.barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])})
+        if run["barrier"]["enabled"]
+        else None
+    )
     policy = main.make_policy()
     carry = policy.initial_carry(world.n_agents)
     every = cfg["task"]["decision_every"]
@@ -110,7 +120,9 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
     for it in range(total):
         if it % every == 0:
             obs = world.observe(poses, vels, last_wheels, t)
-            out, carry = policy.forward(obs, world.alive(), carry, rng=rng, deterministic=run["deterministic"])
+            out, carry = policy.forward(
+                obs, world.alive(), carry, rng=rng, deterministic=run["deterministic"]
+            )
             cmd = main.wheels_of(policy.act(out, rng, run["deterministic"]))
             t += 1
         clipped = main.command(world, poses, cmd, barrier_cfg)
@@ -120,7 +132,9 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
             if robots == "lagged":
                 rb = cfg["task"]["robot"]
                 motor = rb.get("motor") or MOTOR
-                motor_state, body = main.world_lib.motor_step(motor_state, clipped, motor, rb["wheel_radius"], rb["axle_length"], dt)
+                motor_state, body = main.world_lib.motor_step(
+                    motor_state, clipped, motor, rb["wheel_radius"], rb["axle_length"], dt
+                )
                 uni = main.threshold(body.T)
             else:
                 uni = main.to_unicycle(clipped)
@@ -130,7 +144,14 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
             poses[:, 2] = main.world_lib.wrap(prev[:, 2] + dt * uni[1])
             vels = np.stack([uni[0] * np.cos(prev[:, 2]), uni[0] * np.sin(prev[:, 2]), uni[1]], axis=1)
             if robots == "lagged":
-                vels = np.stack([motor_state[:, 0] * np.cos(poses[:, 2]), motor_state[:, 0] * np.sin(poses[:, 2]), motor_state[:, 1]], axis=1)
+                vels = np.stack(
+                    [
+                        motor_state[:, 0] * np.cos(poses[:, 2]),
+                        motor_state[:, 0] * np.sin(poses[:, 2]),
+                        motor_state[:, 1],
+                    ],
+                    axis=1,
+                )
             done, _ = world.advance(prev, poses, uni.T)
         else:
             data.ctrl[:] = 0.0
@@ -147,7 +168,13 @@ def episode(main, seed, robots="kinematic", ball="world", physics=None, max_iter
         if done:
             break
     m = world.metrics()
-    return {"seed": seed, "success": m["success"], "outcome": m["outcome"], "decisions": t, "iterations": it + 1}
+    return {
+        "seed": seed,
+        "success": m["success"],
+        "outcome": m["outcome"],
+        "decisions": t,
+        "iterations": it + 1,
+    }
 
 
 def main(argv=None):
@@ -175,8 +202,10 @@ def main(argv=None):
         s = np.array([e["success"] for e in res[v]])
         d = s - base
         se = d.std(ddof=1) / math.sqrt(len(d)) if len(d) > 1 else 0.0
-        print(f"{v}: success {s.mean():.3f}; minus {a.variants[0]}: {d.mean():+.3f} +- {se:.3f} "
-              f"(only this {int(np.sum((s > 0) & (base == 0)))}, only base {int(np.sum((s == 0) & (base > 0)))})")
+        print(
+            f"{v}: success {s.mean():.3f}; minus {a.variants[0]}: {d.mean():+.3f} +- {se:.3f} "
+            f"(only this {int(np.sum((s > 0) & (base == 0)))}, only base {int(np.sum((s == 0) & (base > 0)))})"
+        )
     if a.out:
         with open(a.out, "w") as f:
             json.dump(res, f, indent=1)
@@ -234,7 +263,15 @@ def ball_one_step(main, seed, physics, max_iterations=None):
         fwd = vels[:, 0] * np.cos(poses[:, 2]) + vels[:, 1] * np.sin(poses[:, 2])
         shadow.advance(prev, poses, np.stack([fwd, vels[:, 2]], axis=1))
         touch = np.min(np.linalg.norm(poses[:, :2] - b1, axis=1)) < reach + 0.002
-        rows.append([np.hypot(*bv1), np.hypot(*(shadow.ball - b1)), np.hypot(*(shadow.ball_v - bv1)), float(touch), np.hypot(*bv)])
+        rows.append(
+            [
+                np.hypot(*bv1),
+                np.hypot(*(shadow.ball - b1)),
+                np.hypot(*(shadow.ball_v - bv1)),
+                float(touch),
+                np.hypot(*bv),
+            ]
+        )
         world.ball, world.ball_v = b1, bv1
         b, bv = b1, bv1
         done, _ = world._rules(poses)

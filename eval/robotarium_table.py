@@ -21,7 +21,14 @@ import pathlib
 
 from magic_mj.results import write_table
 
-ROWS = ("success", "steps_taken", "boundary_errors", "collision_errors", "actuator_errors", "feasible_step_share")
+ROWS = (
+    "success",
+    "steps_taken",
+    "boundary_errors",
+    "collision_errors",
+    "actuator_errors",
+    "feasible_step_share",
+)
 
 
 def cell(stats: dict) -> str:
@@ -29,11 +36,19 @@ def cell(stats: dict) -> str:
 
 
 def table(results: list[dict]) -> list[str]:
-    head = ["policy", "barrier", "episodes"] + [f"{r} (sim / MJX)" for r in ROWS] + ["same trajectories: counts equal"]
+    head = (
+        ["policy", "barrier", "episodes"]
+        + [f"{r} (sim / MJX)" for r in ROWS]
+        + ["same trajectories: counts equal"]
+    )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         cells = [f"{r['task']} {r['method']}", "on" if r["barrier"] else "off", str(r["episodes"])]
-        cells += [f"{cell(r['rows'][k]['robotarium'])} / {cell(r['rows'][k]['magic_mj'])}" for k in ROWS if k in r["rows"]]
+        cells += [
+            f"{cell(r['rows'][k]['robotarium'])} / {cell(r['rows'][k]['magic_mj'])}"
+            for k in ROWS
+            if k in r["rows"]
+        ]
         same = r.get("same_trajectories")
         cells.append(f"{same['equal_episodes']} of {same['episodes']} episodes" if same else "")
         lines.append("| " + " | ".join(cells) + " |")
@@ -66,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", help="folder of robotarium-check JSON files")
     ap.add_argument("--out", help="output path without suffix (.md and .json written)")
-    ap.add_argument("--v2", nargs="+", help="robotarium-check JSON files of the simulator V2: print their table")
+    ap.add_argument(
+        "--v2", nargs="+", help="robotarium-check JSON files of the simulator V2: print their table"
+    )
     args = ap.parse_args(argv)
     if args.v2:
         print("\n".join(v2_table([json.loads(pathlib.Path(f).read_text()) for f in args.v2])))

@@ -84,7 +84,9 @@ def run_mjx(export, log, out, seeds=None) -> dict:
     if out:
         pathlib.Path(out).write_text(json.dumps(summary, indent=1))
     p = summary["paired"]
-    print(f"episodes {summary['episodes']}, started {summary['started']}, hard errors {summary['hard_errors']}")
+    print(
+        f"episodes {summary['episodes']}, started {summary['started']}, hard errors {summary['hard_errors']}"
+    )
     print(f"success V2 {summary['rows']['success']['robotarium']['mean']:.4f} +- {summary['rows']['success']['robotarium']['se']:.4f}, "
           f"MJX same starts {summary['rows']['success']['magic_mj']['mean']:.4f} +- {summary['rows']['success']['magic_mj']['se']:.4f}; "
           f"paired {p['difference']:+.4f} +- {p['difference_se']:.4f} (both {p['both']}, neither {p['neither']}, "

@@ -14,11 +14,18 @@ from __future__ import annotations
 import chapter4
 
 THESIS = {  # Table 4.1(b), GRF success %, mean +- SE over 4 seeds
-    "MT-TarMAC-IC3Net": {"2v2": (55.48, 6.91), "3v2": (91.45, 3.24), "3v3": (53.76, 11.40), "avg": (66.90, 5.04)},
+    "MT-TarMAC-IC3Net": {
+        "2v2": (55.48, 6.91),
+        "3v2": (91.45, 3.24),
+        "3v3": (53.76, 11.40),
+        "avg": (66.90, 5.04),
+    },
     "MT-MAGIC": {"2v2": (69.78, 7.40), "3v2": (89.66, 4.14), "3v3": (68.71, 14.00), "avg": (76.05, 5.17)},
     "Meta-MAGIC": {"2v2": (63.87, 6.11), "3v2": (92.50, 1.77), "3v3": (78.57, 2.69), "avg": (78.31, 1.47)},
 }
 
 
 if __name__ == "__main__":
-    chapter4.table_main(__doc__, "docs/results/table_4_1", "soccer", "train", "success", THESIS, scale=100, unit="%")
+    chapter4.table_main(
+        __doc__, "docs/results/table_4_1", "soccer", "train", "success", THESIS, scale=100, unit="%"
+    )

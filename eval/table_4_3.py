@@ -20,4 +20,6 @@ THESIS = {  # Table 4.3, GRF success %, from the task set 2v2, 3v2, 3v3
 
 
 if __name__ == "__main__":
-    chapter4.table_main(__doc__, "docs/results/table_4_3", "soccer", "zeroshot", "success", THESIS, scale=100, unit="%")
+    chapter4.table_main(
+        __doc__, "docs/results/table_4_3", "soccer", "zeroshot", "success", THESIS, scale=100, unit="%"
+    )

@@ -21,4 +21,6 @@ THESIS = {  # Table 4.4(a), steps taken, mean +- SE over 3 seeds
 
 
 if __name__ == "__main__":
-    chapter4.table_main(__doc__, "docs/results/table_4_4", "grid-pp-medium", "zeroshot", "steps_taken", THESIS)
+    chapter4.table_main(
+        __doc__, "docs/results/table_4_4", "grid-pp-medium", "zeroshot", "steps_taken", THESIS
+    )

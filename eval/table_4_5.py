@@ -41,18 +41,27 @@ def main() -> None:
     for r in chapter4.load_runs(args.runs):
         tasks = r["recipe"]["tasks"]
         if len(tasks) == 1 and tasks[0]["task"] == args.family:
-            groups[("fine-tuning" if r["recipe"].get("init_from") else "scratch", tasks[0]["label"])].append(r)
+            groups[("fine-tuning" if r["recipe"].get("init_from") else "scratch", tasks[0]["label"])].append(
+                r
+            )
     table, lines = {}, ["| task | method | seeds | steps taken (best epoch) | epochs to reach scratch | thesis |",
                         "|---|---|---|---|---|---|"]  # fmt: skip
     for lb in sorted({lb for _, lb in groups}):
-        scratch = [chapter4.best_of(chapter4.epoch_curve(r, f"{lb}/steps_taken")[1], True) for r in groups[("scratch", lb)]]
+        scratch = [
+            chapter4.best_of(chapter4.epoch_curve(r, f"{lb}/steps_taken")[1], True)
+            for r in groups[("scratch", lb)]
+        ]
         target = mean_se([v for v, _ in scratch])[0]
         for kind in ("scratch", "fine-tuning"):
             rs = groups[(kind, lb)]
             curves = [chapter4.epoch_curve(r, f"{lb}/steps_taken")[1] for r in rs]
             best = [chapter4.best_of(c, True) for c in curves]
             m, se = mean_se([v for v, _ in best])
-            reach = [first_epoch_reaching(c, target) for c in curves] if kind == "fine-tuning" else [e for _, e in best]
+            reach = (
+                [first_epoch_reaching(c, target) for c in curves]
+                if kind == "fine-tuning"
+                else [e for _, e in best]
+            )
             th = THESIS[kind].get(lb)
             table[f"{lb}/{kind}"] = {"seeds": len(rs), "mean": m, "se": se, "best_epochs": [e for _, e in best],
                                      "epochs_to_scratch_result": reach, "scratch_target": target, "thesis": th}  # fmt: skip

@@ -41,7 +41,10 @@ def rows(directory: pathlib.Path) -> list[dict]:
 
 
 def markdown(table: list[dict]) -> str:
-    lines = ["| task | policy | episodes | success | steps taken | feasible steps | detail |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| task | policy | episodes | success | steps taken | feasible steps | detail |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in table:
         feas = "" if r["feasible_step_rate"] is None else f"{100 * r['feasible_step_rate']:.1f}%"
         lines.append(

@@ -47,8 +47,13 @@ def evaluate(run_dir: pathlib.Path, episodes: int, seed: int) -> dict:
     env, n = loaded.env, loaded.env.n_agents
 
     def steps_and_density(link_mask_fn):
-        actor = acting.policy_actor(loaded.policy, loaded.params, env, link_mask_fn=link_mask_fn,
-                                     bound=acting.recipe_bound(loaded.recipe))
+        actor = acting.policy_actor(
+            loaded.policy,
+            loaded.params,
+            env,
+            link_mask_fn=link_mask_fn,
+            bound=acting.recipe_bound(loaded.recipe),
+        )
         res = acting.run_episodes(env, actor, episodes, batch=min(episodes, 1000), seed=seed)
         return float(res.metrics["steps_taken"].mean()), float(res.density[:, 0].mean())
 
@@ -107,7 +112,9 @@ def plot(summary: dict[str, dict], path: pathlib.Path) -> None:
         x = range(len(methods))
         ax.bar([i - 0.2 for i in x], [summary[m][col][0] for m in methods], 0.4,
                yerr=[0 if math.isnan(summary[m][col][1]) else summary[m][col][1] for m in methods], label="magic_mj")  # fmt: skip
-        ax.bar([i + 0.2 for i in x], [THESIS.get(m, (math.nan,) * 4)[idx] for m in methods], 0.4, label="thesis")
+        ax.bar(
+            [i + 0.2 for i in x], [THESIS.get(m, (math.nan,) * 4)[idx] for m in methods], 0.4, label="thesis"
+        )
         ax.set_xticks(list(x), methods)
         ax.set_title(title)
     axes[0].legend()
@@ -134,7 +141,9 @@ def main() -> None:
     text = markdown(summary)
     print(text, end="")
     if args.out:
-        out = results.write_table(args.out, text.splitlines(), {"runs": rows, "summary": summary, "thesis": THESIS})
+        out = results.write_table(
+            args.out, text.splitlines(), {"runs": rows, "summary": summary, "thesis": THESIS}
+        )
         plot(summary, out.with_suffix(".png"))
 
 

@@ -40,12 +40,20 @@ def main() -> None:
             continue
         x = [r["env_steps"] for r in rows]
         y = smooth([r.get("steps_taken", math.nan) for r in rows])
-        curves[(task, method)].append({"run": d.name, "env_steps": x, "steps_taken": y, "time_s": rows[-1]["time_s"] if rows else 0})
+        curves[(task, method)].append(
+            {"run": d.name, "env_steps": x, "steps_taken": y, "time_s": rows[-1]["time_s"] if rows else 0}
+        )
     table = {}
-    lines = ["| task | method | seeds | env steps | steps taken (ours) | thesis |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| task | method | seeds | env steps | steps taken (ours) | thesis |",
+        "|---|---|---|---|---|---|",
+    ]
     for (task, method), runs in sorted(curves.items()):
         runs = [r for r in runs if any(math.isfinite(v) for v in r["steps_taken"])]
-        at = [min((v, x) for v, x in zip(r["steps_taken"], r["env_steps"], strict=True) if math.isfinite(v)) for r in runs]
+        at = [
+            min((v, x) for v, x in zip(r["steps_taken"], r["env_steps"], strict=True) if math.isfinite(v))
+            for r in runs
+        ]
         best = [v for v, _ in at]
         n = len(best)
         mean, se = mean_se(best)
@@ -57,7 +65,9 @@ def main() -> None:
                                      "thesis": th, "runs": [r["run"] for r in runs]}  # fmt: skip
         ours = f"{mean:.2f} +- {se:.2f}" if n > 1 else f"{mean:.2f}"
         span = f"{min(per_run):.3g}" if min(per_run) == steps else f"{min(per_run):.3g}-{steps:.3g}"
-        lines.append(f"| {task} | {method} | {n} | {span} | {ours} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
+        lines.append(
+            f"| {task} | {method} | {n} | {span} | {ours} | {'' if th is None else f'{th[0]} +- {th[1]}'} |"
+        )
     out = write_table(args.out, lines, table)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -34,7 +34,13 @@ def main() -> None:
         task, method, rows = load(d)
         if task.startswith("grid-tj"):
             groups[(task, method)].append(rows)
-    table, lines = {}, ["| task | method | seeds | success % (ours) | epochs to converge | thesis % |", "|---|---|---|---|---|---|"]
+    table, lines = (
+        {},
+        [
+            "| task | method | seeds | success % (ours) | epochs to converge | thesis % |",
+            "|---|---|---|---|---|---|",
+        ],
+    )
     for (task, method), runs in sorted(groups.items()):
         best, epochs = [], []
         for rows in runs:
@@ -49,8 +55,17 @@ def main() -> None:
         m, se = mean_se(best)
         em, _ = mean_se(epochs)
         th = THESIS.get(task, {}).get(method)
-        table[f"{task}/{method}"] = {"seeds": len(best), "best_success_pct": best, "mean": m, "se": se, "epochs_to_converge": epochs, "thesis": th}
-        lines.append(f"| {task} | {method} | {len(best)} | {m:.1f} +- {se:.1f} | {em:.0f} | {'' if th is None else f'{th[0]} +- {th[1]}'} |")
+        table[f"{task}/{method}"] = {
+            "seeds": len(best),
+            "best_success_pct": best,
+            "mean": m,
+            "se": se,
+            "epochs_to_converge": epochs,
+            "thesis": th,
+        }
+        lines.append(
+            f"| {task} | {method} | {len(best)} | {m:.1f} +- {se:.1f} | {em:.0f} | {'' if th is None else f'{th[0]} +- {th[1]}'} |"
+        )
     out = write_table(args.out, lines, table)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -142,7 +142,9 @@ def scripted_actor(env: Env) -> Actor:
     return Actor("scripted", lambda batch: (), act)
 
 
-def sample_actions(spec, dists: Any, key: jax.Array, *, bound: str = "tanh", deterministic: bool = False) -> jax.Array:
+def sample_actions(
+    spec, dists: Any, key: jax.Array, *, bound: str = "tanh", deterministic: bool = False
+) -> jax.Array:
     """Actions [B, A, ...] of a batch of action distributions (`dists` leaves [B, A, ...], as
     `policy_step` returns them): per env `heads.sample(spec, d, k, bound=bound)` with the B keys of
     `jax.random.split(key, B)`, or `heads.mode(spec, d, bound=bound)` when `deterministic`.
@@ -227,7 +229,11 @@ def _wave_fn(env: Env, actor: Actor, batch: int, record: bool):
     def body(c, k):
         states, carry, finished, dens_sum, steps = c
         action, carry, info = actor.act(carry, states, k)
-        new, qpos = jax.vmap(env.step_with_trace)(states, action) if record else (jax.vmap(env.step)(states, action), None)
+        new, qpos = (
+            jax.vmap(env.step_with_trace)(states, action)
+            if record
+            else (jax.vmap(env.step)(states, action), None)
+        )
         graphs = info.get("graphs", jnp.zeros((batch, rounds, env.n_agents, env.n_agents)))
         live = ~finished
         dens_sum = dens_sum + graph_density(graphs, states.alive) * live[:, None]
@@ -244,8 +250,16 @@ def _wave_fn(env: Env, actor: Actor, batch: int, record: bool):
     def wave(key):
         k_reset, k_run = jax.random.split(key)
         states = jax.vmap(env.reset)(jax.random.split(k_reset, batch))
-        init = (states, actor.init(batch), jnp.zeros(batch, bool), jnp.zeros((batch, rounds)), jnp.zeros(batch))
-        (states, _, _, dens_sum, steps), trace = jax.lax.scan(body, init, jax.random.split(k_run, env.max_steps))
+        init = (
+            states,
+            actor.init(batch),
+            jnp.zeros(batch, bool),
+            jnp.zeros((batch, rounds)),
+            jnp.zeros(batch),
+        )
+        (states, _, _, dens_sum, steps), trace = jax.lax.scan(
+            body, init, jax.random.split(k_run, env.max_steps)
+        )
         return states.metrics, dens_sum / jnp.maximum(steps, 1)[:, None], steps, trace
 
     return wave

@@ -144,7 +144,11 @@ def _owners(cls: type, key: str) -> list[str]:
     """Names of the nested dataclass fields of `cls` that have a field `key` (one level down)."""
     out = []
     for name, annotation in field_types(cls).items():
-        if dataclasses.is_dataclass(annotation) and isinstance(annotation, type) and key in field_types(annotation):
+        if (
+            dataclasses.is_dataclass(annotation)
+            and isinstance(annotation, type)
+            and key in field_types(annotation)
+        ):
             out.append(name)
     return out
 
@@ -283,7 +287,9 @@ def annotation_of(cls: type, key: str) -> Any:
 def parse_overrides(cls: type, items: typing.Iterable[str], what: str) -> dict[str, Any]:
     """CLI `key=value` strings -> typed values for `replace(cls(...), ...)`."""
     where = f"{what} override"
-    return {k: parse_text(k, raw, annotation_of(cls, k), where) for k, raw in parse_pairs(items, what).items()}
+    return {
+        k: parse_text(k, raw, annotation_of(cls, k), where) for k, raw in parse_pairs(items, what).items()
+    }
 
 
 def _one_line(e: BaseException) -> str:

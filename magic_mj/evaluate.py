@@ -64,7 +64,14 @@ def summarize(values_per_seed: list[np.ndarray], reps: int = 2000) -> dict[str, 
     else:
         se = float(allv.std(ddof=1) / math.sqrt(max(allv.size, 1))) if allv.size > 1 else 0.0
     point, lo, hi = bootstrap_ci(values_per_seed, reps=reps)
-    return {"mean": float(allv.mean()), "se": se, "iqm": point, "iqm_ci_low": lo, "iqm_ci_high": hi, "n": int(allv.size)}
+    return {
+        "mean": float(allv.mean()),
+        "se": se,
+        "iqm": point,
+        "iqm_ci_low": lo,
+        "iqm_ci_high": hi,
+        "n": int(allv.size),
+    }
 
 
 def feasibility_rates(metrics: dict[str, np.ndarray]) -> dict[str, float]:
@@ -79,7 +86,9 @@ def feasibility_rates(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
-def marl_eval_json(env_name: str, task: str, algo: str, runs: dict[int, dict[str, np.ndarray]], step_count: int = 0) -> dict[str, Any]:
+def marl_eval_json(
+    env_name: str, task: str, algo: str, runs: dict[int, dict[str, np.ndarray]], step_count: int = 0
+) -> dict[str, Any]:
     """The marl-eval JSON for one task and algorithm; `runs` maps seed -> metric -> values."""
     if "," in algo:
         raise ValueError(f"marl-eval algorithm names cannot contain commas: {algo!r}")
@@ -110,8 +119,12 @@ def _evaluate_actor(env, actor, episodes: int, seeds: int, batch: int) -> dict[s
     dens = np.concatenate([r.density for r in per_seed])
     if actor.n_rounds:
         out["graph_density"] = [float(x) for x in dens.mean(axis=0)]
-    out["other_metrics"] = {k: float(v.mean()) for k, v in allm.items() if k not in HEADLINE and not k.startswith("feas/")}
-    out["_per_seed"] = {s: {k: r.metrics[k] for k in HEADLINE if k in r.metrics} for s, r in enumerate(per_seed)}
+    out["other_metrics"] = {
+        k: float(v.mean()) for k, v in allm.items() if k not in HEADLINE and not k.startswith("feas/")
+    }
+    out["_per_seed"] = {
+        s: {k: r.metrics[k] for k in HEADLINE if k in r.metrics} for s, r in enumerate(per_seed)
+    }
     return out
 
 
@@ -143,7 +156,9 @@ def evaluate_run(
         modes = ("deterministic", "stochastic") if mode == "both" else (mode,)
     else:
         modes = (policy,)  # a baseline has one behaviour, reported under its name
-    result: dict[str, Any] = {m: _evaluate_actor(env, make_actor(m == "deterministic"), episodes, seeds, batch) for m in modes}
+    result: dict[str, Any] = {
+        m: _evaluate_actor(env, make_actor(m == "deterministic"), episodes, seeds, batch) for m in modes
+    }
     per_seed = {m: r.pop("_per_seed") for m, r in result.items()}
     summary = {"task": env.name, "algo": algo, "run": run, "results": result}
     if out is not None:
@@ -153,7 +168,9 @@ def evaluate_run(
         fileio.atomic_write_text(path, fileio.dumps(summary, sort_keys=False))
         m0 = next(iter(per_seed))
         me = marl_eval_json("magic_mj", env.name, algo.replace(",", "_"), per_seed[m0])
-        fileio.atomic_write_text(path.with_name(path.stem + "_marl_eval.json"), fileio.dumps(me, indent=None, sort_keys=False))
+        fileio.atomic_write_text(
+            path.with_name(path.stem + "_marl_eval.json"), fileio.dumps(me, indent=None, sort_keys=False)
+        )
     return summary
 
 
@@ -164,7 +181,9 @@ def format_table(summary: dict[str, Any]) -> str:
         for name in HEADLINE:
             if name in r:
                 s = r[name]
-                parts.append(f"{name} {s['mean']:.3f} (IQM {s['iqm']:.3f}, 95% CI {s['iqm_ci_low']:.3f}-{s['iqm_ci_high']:.3f})")
+                parts.append(
+                    f"{name} {s['mean']:.3f} (IQM {s['iqm']:.3f}, 95% CI {s['iqm_ci_low']:.3f}-{s['iqm_ci_high']:.3f})"
+                )
         lines.append(f"  {mode:13} " + "; ".join(parts))
         if "feasibility" in r:
             f = r["feasibility"]
@@ -173,5 +192,7 @@ def format_table(summary: dict[str, Any]) -> str:
                 f"collision {100 * f['collision_step_rate']:.2f}%, wheel limit {100 * f['wheel_limit_step_rate']:.2f}%)"
             )
         if "graph_density" in r:
-            lines.append(f"  {'':13} graph density per round {', '.join(f'{d:.3f}' for d in r['graph_density'])}")
+            lines.append(
+                f"  {'':13} graph density per round {', '.join(f'{d:.3f}' for d in r['graph_density'])}"
+            )
     return "\n".join(lines)

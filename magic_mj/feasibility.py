@@ -37,7 +37,10 @@ import jax.numpy as jnp
 
 BoundaryCount = Literal["iteration", "robot", "robot-max"]
 CollisionCount = Literal["pair", "robot-max"]
-COUNT_CONVENTIONS = {"boundary_count": ("iteration", "robot", "robot-max"), "collision_count": ("pair", "robot-max")}
+COUNT_CONVENTIONS = {
+    "boundary_count": ("iteration", "robot", "robot-max"),
+    "collision_count": ("pair", "robot-max"),
+}
 """'iteration': 1 per iteration in which any robot violates; 'robot': 1 per violating robot per
 iteration; 'pair': 1 per violating pair per iteration; 'robot-max': each robot counts its own
 violations (a robot in a pair counts once per partner) and the report gives the largest robot's
@@ -92,7 +95,9 @@ class RobotariumProfile:
                 raise ValueError(f"RobotariumProfile.{f} must be a non-negative number, got {v!r}")
         x0, x1, y0, y1 = self.boundary
         if not (x0 < x1 and y0 < y1):
-            raise ValueError(f"RobotariumProfile.boundary must be (x_min, x_max, y_min, y_max), got {self.boundary}")
+            raise ValueError(
+                f"RobotariumProfile.boundary must be (x_min, x_max, y_min, y_max), got {self.boundary}"
+            )
         for f, allowed in COUNT_CONVENTIONS.items():
             if getattr(self, f) not in allowed:
                 raise ValueError(f"RobotariumProfile.{f} must be one of {allowed}, got {getattr(self, f)!r}")
@@ -206,7 +211,10 @@ def wheel_limit_violations(wheel_cmd: jax.Array, profile: RobotariumProfile = DE
 
 
 def check(
-    poses: jax.Array, wheel_cmd: jax.Array, present: jax.Array | None = None, profile: RobotariumProfile = DEFAULT_PROFILE
+    poses: jax.Array,
+    wheel_cmd: jax.Array,
+    present: jax.Array | None = None,
+    profile: RobotariumProfile = DEFAULT_PROFILE,
 ) -> dict[str, jax.Array]:
     """All three checks for one control step, per robot: dict of [n] bool arrays."""
     out = {
@@ -226,11 +234,19 @@ def _robot_increments(poses, wheel_cmd, present, profile):
     pairs = collision_pairs(poses, present, profile)
     partners = jnp.sum(pairs, axis=1).astype(jnp.float32)
     n_pairs = jnp.sum(jnp.triu(pairs, k=1)).astype(jnp.float32)
-    return flags["boundary"].astype(jnp.float32), partners, n_pairs, jnp.any(flags["wheel_limit"]).astype(jnp.float32)
+    return (
+        flags["boundary"].astype(jnp.float32),
+        partners,
+        n_pairs,
+        jnp.any(flags["wheel_limit"]).astype(jnp.float32),
+    )
 
 
 def step_counts(
-    poses: jax.Array, wheel_cmd: jax.Array, present: jax.Array | None = None, profile: RobotariumProfile = DEFAULT_PROFILE
+    poses: jax.Array,
+    wheel_cmd: jax.Array,
+    present: jax.Array | None = None,
+    profile: RobotariumProfile = DEFAULT_PROFILE,
 ) -> dict[str, jax.Array]:
     """What one iteration adds to the release's error counts: dict of float32 scalars
     ("boundary", "collision", "wheel_limit"). Summed over a run these are the counts the
@@ -243,11 +259,16 @@ def step_counts(
 
 
 def trajectory_counts(
-    poses: jax.Array, wheel_cmd: jax.Array, present: jax.Array | None = None, profile: RobotariumProfile = DEFAULT_PROFILE
+    poses: jax.Array,
+    wheel_cmd: jax.Array,
+    present: jax.Array | None = None,
+    profile: RobotariumProfile = DEFAULT_PROFILE,
 ) -> dict[str, jax.Array]:
     """The counts the release reports after a run: poses [T, n, 3] before each iteration's step,
     wheel_cmd [T, n, 2] commanded in it -> dict of float32 scalars, every convention."""
-    boundary, partners, n_pairs, wheel = jax.vmap(lambda p, w: _robot_increments(p, w, present, profile))(poses, wheel_cmd)
+    boundary, partners, n_pairs, wheel = jax.vmap(lambda p, w: _robot_increments(p, w, present, profile))(
+        poses, wheel_cmd
+    )
     per_robot_b, per_robot_c = jnp.sum(boundary, axis=0), jnp.sum(partners, axis=0)
     b = {
         "iteration": jnp.sum(jnp.max(boundary, axis=1, initial=0.0)),

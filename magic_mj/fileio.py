@@ -50,7 +50,9 @@ def ensure_writable_dir(path: str | os.PathLike) -> pathlib.Path:
     return path
 
 
-def check_writable_file(path: str | os.PathLike, what: str = "output", make_parents: bool = False) -> pathlib.Path:
+def check_writable_file(
+    path: str | os.PathLike, what: str = "output", make_parents: bool = False
+) -> pathlib.Path:
     """Fail fast, before any work, if `path` cannot be written; return it as a Path.
 
     Raises OutputPathError naming the path when its directory is missing (unless `make_parents`),
@@ -65,7 +67,9 @@ def check_writable_file(path: str | os.PathLike, what: str = "output", make_pare
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as err:
-            raise OutputPathError(f"cannot write {what} to {str(p)!r}: cannot create {str(parent)!r}: {err}") from None
+            raise OutputPathError(
+                f"cannot write {what} to {str(p)!r}: cannot create {str(parent)!r}: {err}"
+            ) from None
     if not parent.is_dir():
         state = "does not exist" if not parent.exists() else "is not a directory"
         raise OutputPathError(f"cannot write {what} to {str(p)!r}: the directory {str(parent)!r} {state}")
@@ -158,14 +162,18 @@ class MetricsFileError(ValueError):
     """metrics.csv has a damaged row; the message names the file and the line."""
 
 
-def read_metrics_csv(path: str | os.PathLike, drop_torn_tail: bool = False) -> tuple[list[str], list[dict[str, float]]]:
+def read_metrics_csv(
+    path: str | os.PathLike, drop_torn_tail: bool = False
+) -> tuple[list[str], list[dict[str, float]]]:
     """(columns, rows as floats) of a training log, or of one committed gzipped (a path ending in
     .gz). A row that does not parse raises MetricsFileError naming the file and line, unless it is
     the last row and `drop_torn_tail` (what a crash in the middle of an append leaves)."""
     path = pathlib.Path(path)
     if not path.is_file():
         return [], []
-    lines = (gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()).splitlines()
+    lines = (
+        gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+    ).splitlines()
     if not lines:
         return [], []
     columns = next(csv.reader([lines[0]]))

@@ -129,7 +129,10 @@ class MagicMJEnv(MultiAgentEnv):
             "terminated": jnp.full((k,), es.terminated),
             "truncated": jnp.full((k,), es.truncated),
             "invalid_actions": invalid.astype(jnp.float32),
-            **{f"episode/{m}": jnp.full((k,), jnp.where(done, v, 0.0), jnp.float32) for m, v in es.metrics.items()},
+            **{
+                f"episode/{m}": jnp.full((k,), jnp.where(done, v, 0.0), jnp.float32)
+                for m, v in es.metrics.items()
+            },
         }
         new = MagicMJState(done=done, step=es.t, env_state=es)
         return self.get_obs(new), new, rewards, dones, infos
@@ -151,7 +154,9 @@ class MagicMJEnv(MultiAgentEnv):
         missing = [a for a in self.agents if a not in actions]
         extra = sorted(set(actions) - set(self.agents))
         if missing or extra:
-            raise ValueError(f"{self.name}: actions need exactly the agents {self.agents}; missing {missing}, unknown {extra}")
+            raise ValueError(
+                f"{self.name}: actions need exactly the agents {self.agents}; missing {missing}, unknown {extra}"
+            )
         spec = self.env.action_spec
         dtype = multiagent.action_dtype(self.env)
         rows = []

@@ -186,5 +186,14 @@ def _write_gif(tmp: str, frames: Iterator[np.ndarray], fps: float) -> int:
     return len(images)
 
 
-__all__ = ["DEFAULT_FPS", "VIDEO_FORMATS", "OutputPathError", "check_writable", "grid_shape", "tile", "tile_frame",
-           "video_format", "write_video"]
+__all__ = [
+    "DEFAULT_FPS",
+    "VIDEO_FORMATS",
+    "OutputPathError",
+    "check_writable",
+    "grid_shape",
+    "tile",
+    "tile_frame",
+    "video_format",
+    "write_video",
+]

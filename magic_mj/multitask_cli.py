@@ -46,7 +46,9 @@ def cmd_train_multitask(a: TrainMultitask) -> int:
     recipe = multitask.recipe_with(multitask.load_multitask_recipe(a.config), seed=a.seed, total_steps=a.total_steps,
                                    batching=a.batching, init_from=a.init_from, train_override=a.train_override)  # fmt: skip
     callbacks = [] if a.time_budget is None else [lambda r, row, b=a.time_budget: row["time_s"] >= b]
-    summary = multitask.run_multitask(recipe, a.out, resume=a.resume, progress=a.progress, callbacks=callbacks)
+    summary = multitask.run_multitask(
+        recipe, a.out, resume=a.resume, progress=a.progress, callbacks=callbacks
+    )
     final = summary["final"]
     report = {"out": a.out, "rounds": summary["rounds"], "env_steps": summary["env_steps"], "env_sps": summary["env_sps"],
               "stopped_by": summary.get("stopped_by")}  # fmt: skip

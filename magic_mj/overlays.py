@@ -54,8 +54,6 @@ _RING_WIDTH_PX = 1.5
 """pixels, line width of the vision rings."""
 
 
-
-
 def _rgba(rgba, alpha: float | None = None) -> np.ndarray:
     out = np.asarray(rgba, np.float32).copy()
     if alpha is not None:
@@ -75,7 +73,9 @@ class SceneOverlays:
         """[..., n_robots, 2] robot positions from qpos [..., nq] (planar x, y or free joint x, y)."""
         return np.stack([qpos[..., self._robot_adr], qpos[..., self._robot_adr + 1]], axis=-1)
 
-    def draw(self, scn, rec, t: int, trails: bool, edges: bool, trail_length: int, edge_threshold: float) -> None:
+    def draw(
+        self, scn, rec, t: int, trails: bool, edges: bool, trail_length: int, edge_threshold: float
+    ) -> None:
         """Every overlay of frame `t` of `rec` into `scn` (after mjv_updateScene)."""
         robot_xy = self.robot_xy(rec.qpos[t])
         if trails:

@@ -55,7 +55,9 @@ __all__ = ["MagicMJParallelEnv", "parallel_env"]
 RENDER_MODES = ("rgb_array",)
 
 
-def parallel_env(task: str = "soccer-3v2", *, render_mode: str | None = None, **overrides) -> MagicMJParallelEnv:
+def parallel_env(
+    task: str = "soccer-3v2", *, render_mode: str | None = None, **overrides
+) -> MagicMJParallelEnv:
     """A PettingZoo ParallelEnv of the magic_mj task `task` with `magic_mj.make` config `overrides`."""
     from magic_mj import make
 
@@ -71,11 +73,15 @@ class MagicMJParallelEnv(ParallelEnv):
 
     def __init__(self, env: Env, render_mode: str | None = None, render_size: tuple[int, int] = (640, 480)):
         if not isinstance(env, Env):
-            raise ValueError(f"MagicMJParallelEnv wraps a magic_mj Env (magic_mj.make(...)), got {type(env).__name__}")
+            raise ValueError(
+                f"MagicMJParallelEnv wraps a magic_mj Env (magic_mj.make(...)), got {type(env).__name__}"
+            )
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
         if render_mode is not None and env.scene is None:
-            raise ValueError(f"{env.name} has no robot scene to render; rendering covers soccer and pursuit tasks")
+            raise ValueError(
+                f"{env.name} has no robot scene to render; rendering covers soccer and pursuit tasks"
+            )
         self.env = env
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
@@ -111,7 +117,9 @@ class MagicMJParallelEnv(ParallelEnv):
         self._state = self.env.reset(k)
         self.agents = list(self.possible_agents)
         obs, alive = jax.device_get((self._state.obs, self._state.alive))
-        return self._per_agent(obs), {a: {"alive": bool(alive[r])} for a, r in zip(self.agents, self._rows, strict=True)}
+        return self._per_agent(obs), {
+            a: {"alive": bool(alive[r])} for a, r in zip(self.agents, self._rows, strict=True)
+        }
 
     def step(self, actions: dict[str, Any]):
         """One decision step: (observations, rewards, terminations, truncations, infos)."""
@@ -119,7 +127,10 @@ class MagicMJParallelEnv(ParallelEnv):
             raise ValueError(f"{self.env.name}: call reset() before step() (no episode is running)")
         self._state = self.env.step(self._state, self._stack_actions(actions))
         s = jax.device_get(
-            {k: getattr(self._state, k) for k in ("obs", "reward", "alive", "terminated", "truncated", "metrics")}
+            {
+                k: getattr(self._state, k)
+                for k in ("obs", "reward", "alive", "terminated", "truncated", "metrics")
+            }
         )
         term, trunc = bool(s["terminated"]), bool(s["truncated"])
         agents = self.agents
@@ -140,11 +151,15 @@ class MagicMJParallelEnv(ParallelEnv):
     def _stack_actions(self, actions: dict[str, Any]) -> np.ndarray:
         """{agent: action} for every live agent -> [n_agents, *action_shape], zeros in padding rows."""
         if not isinstance(actions, dict):
-            raise ValueError(f"{self.env.name}: actions must be a dict keyed by agent, got {type(actions).__name__}")
+            raise ValueError(
+                f"{self.env.name}: actions must be a dict keyed by agent, got {type(actions).__name__}"
+            )
         missing = [a for a in self.agents if a not in actions]
         extra = sorted(set(actions) - set(self.agents))
         if missing or extra:
-            raise ValueError(f"{self.env.name}: actions need exactly the live agents; missing {missing}, unknown {extra}")
+            raise ValueError(
+                f"{self.env.name}: actions need exactly the live agents; missing {missing}, unknown {extra}"
+            )
         spec = self.env.action_spec
         full = np.zeros((self.env.n_agents, *spec.shape), multiagent.action_dtype(self.env))
         for a, r in zip(self.agents, self._rows, strict=True):
@@ -166,7 +181,9 @@ class MagicMJParallelEnv(ParallelEnv):
 
         if self._renderer is None:
             w, h = self.render_size
-            self._renderer = render.EpisodeRenderer(self.env.scene, width=w, height=h, text=False, edges=False)
+            self._renderer = render.EpisodeRenderer(
+                self.env.scene, width=w, height=h, text=False, edges=False
+            )
         return self._renderer.render_frame(self._recording(), 0)
 
     def _recording(self):
@@ -188,12 +205,16 @@ def _check_discrete(name: str, agent: str, x: np.ndarray, n: int) -> None:
     """ValueError naming the agent and its value unless `x` holds integers in [0, n): a float such
     as 1.7 is refused rather than truncated (2.0 is taken as 2), NaN is named as NaN."""
     if x.dtype == np.bool_ or not (np.issubdtype(x.dtype, np.integer) or np.issubdtype(x.dtype, np.floating)):
-        raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})")
+        raise ValueError(
+            f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})"
+        )
     if np.issubdtype(x.dtype, np.floating) and not np.all(np.isfinite(x) & (x == np.round(x))):
         raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n}), "
                          "not NaN, inf or fractions (they are not rounded)")  # fmt: skip
     if np.any((x < 0) | (x >= n)):
-        raise ValueError(f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})")
+        raise ValueError(
+            f"{name}: action of {agent} is {x.tolist()!r}: discrete actions are integers in [0, {n})"
+        )
 
 
 def _obs_space(env: Env) -> gymnasium.spaces.Box:

@@ -212,7 +212,9 @@ class CpuPhysics:
 
     def state(self) -> PhysicsState:
         return PhysicsState(
-            qpos=np.array(self.data.qpos), qvel=np.array(self.data.qvel), qacc_warmstart=np.array(self.data.qacc_warmstart)
+            qpos=np.array(self.data.qpos),
+            qvel=np.array(self.data.qvel),
+            qacc_warmstart=np.array(self.data.qacc_warmstart),
         )
 
     def step(self, wheel_cmd: np.ndarray) -> None:

@@ -96,12 +96,13 @@ class DomainRandomization:
         return self.enabled or any(getattr(self, n) > 0 for n in DYNAMICS)
 
 
-
 def resolve(name: str) -> str:
     """A parameter name (or its short alias) -> the DomainRandomization field; ValueError if unknown."""
     field = ALIASES.get(name, name)
     if field not in PARAMETERS:
-        raise ValueError(f"unknown perturbation parameter {name!r}; valid: {', '.join(sorted(set(PARAMETERS) | set(ALIASES)))}")
+        raise ValueError(
+            f"unknown perturbation parameter {name!r}; valid: {', '.join(sorted(set(PARAMETERS) | set(ALIASES)))}"
+        )
     return field
 
 

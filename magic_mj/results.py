@@ -18,7 +18,9 @@ from typing import Any
 from magic_mj import fileio
 
 
-def find_runs(paths: Iterable[str | pathlib.Path], needs: Sequence[str] = ("recipe.json", "metrics.csv")) -> list[pathlib.Path]:
+def find_runs(
+    paths: Iterable[str | pathlib.Path], needs: Sequence[str] = ("recipe.json", "metrics.csv")
+) -> list[pathlib.Path]:
     """Each path that is a run directory (holds every file in `needs`), else its children that are."""
 
     def is_run(d: pathlib.Path) -> bool:

@@ -129,9 +129,15 @@ def merge(base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
                 old = {}
             merged = dict(old)
             for k, v in value.items():
-                merged[k] = {**merged[k], **v} if isinstance(v, Mapping) and isinstance(merged.get(k), Mapping) else v
+                merged[k] = (
+                    {**merged[k], **v} if isinstance(v, Mapping) and isinstance(merged.get(k), Mapping) else v
+                )
             out[key] = merged
-        elif key in ("task_overrides", "policy_overrides") and isinstance(old, Mapping) and isinstance(value, Mapping):
+        elif (
+            key in ("task_overrides", "policy_overrides")
+            and isinstance(old, Mapping)
+            and isinstance(value, Mapping)
+        ):
             out[key] = {**old, **value}
         else:
             out[key] = value
@@ -225,7 +231,11 @@ def _check_agrees(own: runs.Recipe, asked: runs.Recipe) -> None:
     a, b = fileio.json_ready(own.to_dict()), fileio.json_ready(asked.to_dict())
     diffs = ckpt_lib.config_differences(a, b, ignore=ignore)
     if diffs:
-        first = diffs[0].replace("checkpoint has", "the run's recipe has").replace("this run has", "this command asks")
+        first = (
+            diffs[0]
+            .replace("checkpoint has", "the run's recipe has")
+            .replace("this run has", "this command asks")
+        )
         more = f" (and {len(diffs) - 1} more)" if len(diffs) > 1 else ""
         raise RunDirError(f"--resume: {first}{more}; drop the flag to continue the run as recorded, "
                           "or start a new run in another --out")  # fmt: skip

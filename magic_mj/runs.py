@@ -141,7 +141,9 @@ def _check_train(cfg) -> None:
     ppo = cfg.ppo
     for name, limit in (("epochs", 10_000), ("num_minibatches", MAX_ENVS)):
         if isinstance(getattr(ppo, name, None), int) and getattr(ppo, name) > limit:
-            raise config_lib.ConfigError(f"train: ppo.{name} must be <= {limit:,}, got {getattr(ppo, name):,}")
+            raise config_lib.ConfigError(
+                f"train: ppo.{name} must be <= {limit:,}, got {getattr(ppo, name):,}"
+            )
 
 
 MAX_ENVS = 2**24
@@ -255,7 +257,9 @@ def build_policy(recipe: Recipe, env):
         if preset not in POLICY_PRESETS:
             raise ValueError(f"unknown policy preset {preset!r}; valid: {POLICY_PRESETS}")
         if recipe.method not in ("magic", "nocomm"):
-            raise ValueError(f"policy presets are MAGIC configs; method {recipe.method!r} takes overrides only")
+            raise ValueError(
+                f"policy presets are MAGIC configs; method {recipe.method!r} takes overrides only"
+            )
         config = getattr(policies, preset)()
     else:
         config = policies.make_policy(recipe.method, **kwargs).config  # the method's default config
@@ -286,7 +290,9 @@ class Experiment:
     evaluation applies; training uses `recipe.train.message_noise`, which includes it)."""
 
 
-def assemble(recipe: Recipe, message_dropout: float | None = None, message_noise: float | None = None) -> Experiment:
+def assemble(
+    recipe: Recipe, message_dropout: float | None = None, message_noise: float | None = None
+) -> Experiment:
     """Env, policy and message perturbations of `recipe`: the one place an experiment is built.
 
     Message dropout and noise are task settings (`randomize` overrides) but act on the policy's
@@ -300,7 +306,11 @@ def assemble(recipe: Recipe, message_dropout: float | None = None, message_noise
     env = build_env(recipe)
     policy = build_policy(recipe, env)
     dr = env.randomization
-    given = {k: v for k, v in (("message_dropout", message_dropout), ("message_noise", message_noise)) if v is not None}
+    given = {
+        k: v
+        for k, v in (("message_dropout", message_dropout), ("message_noise", message_noise))
+        if v is not None
+    }
     dr = config_lib.replace(dr, given, where="messages")
     train = recipe.train if recipe.train is not None else train_config(None)
     if dr.message_noise > 0 and message_noise is None:
@@ -336,7 +346,9 @@ def read_run_recipe(run_dir: str | pathlib.Path) -> Recipe:
     return load_recipe(recipe_path)
 
 
-def load_run(run_dir: str | pathlib.Path, step: int | None = None, task: str | None = None, **task_overrides) -> LoadedRun:
+def load_run(
+    run_dir: str | pathlib.Path, step: int | None = None, task: str | None = None, **task_overrides
+) -> LoadedRun:
     """Rebuild env, policy and parameters from a run directory (or an exported policy).
 
     task / task_overrides evaluate the policy on another task (same observation layout needed).
@@ -412,11 +424,17 @@ def init_params(exp: Experiment) -> Any:
 
     source = pathlib.Path(exp.recipe.init_from)
     if not (source / "recipe.json").is_file():
-        raise FileNotFoundError(f"init_from {str(source)!r} is not a run directory or exported policy (no recipe.json)")
+        raise FileNotFoundError(
+            f"init_from {str(source)!r} is not a run directory or exported policy (no recipe.json)"
+        )
     loaded = load_run(source)
     like = jax.eval_shape(lambda k: exp.policy.init(k, exp.env.n_agents), jax.random.key(0))
     src, dst = loaded.recipe, exp.recipe
-    if src.method != dst.method or jax.tree.structure(loaded.params) != jax.tree.structure(like) or not same_shapes(loaded.params, like):
+    if (
+        src.method != dst.method
+        or jax.tree.structure(loaded.params) != jax.tree.structure(like)
+        or not same_shapes(loaded.params, like)
+    ):
         raise ValueError(
             f"init_from {str(source)!r}: its parameters ({src.method} on {src.task}) do not fit this run's policy "
             f"({dst.method} on {dst.task}): method, preset, observation or action size differ"
@@ -432,7 +450,9 @@ def _check_layout(trained, env, where) -> None:
         return
 
     def layout(e, spec):
-        act = f"{spec.kind} actions of shape {spec.shape}" + (f" in [0, {spec.n_actions})" if spec.kind == "discrete" else "")
+        act = f"{spec.kind} actions of shape {spec.shape}" + (
+            f" in [0, {spec.n_actions})" if spec.kind == "discrete" else ""
+        )
         return f"{e.name} ({e.obs_size} observations and {act} per agent)"
 
     raise ValueError(f"{where}: its policy was trained on {layout(trained, a)} and cannot act on {layout(env, b)}; "
@@ -443,7 +463,9 @@ def same_shapes(params, like) -> bool:
     """Whether two parameter pytrees hold leaves of the same shapes, in order."""
     import jax
 
-    return [tuple(x.shape) for x in jax.tree.leaves(params)] == [tuple(x.shape) for x in jax.tree.leaves(like)]
+    return [tuple(x.shape) for x in jax.tree.leaves(params)] == [
+        tuple(x.shape) for x in jax.tree.leaves(like)
+    ]
 
 
 def _check_shapes(params, like, where) -> None:
@@ -479,7 +501,9 @@ def write_recipe(run_dir: pathlib.Path, recipe: Recipe) -> None:
     fileio.atomic_write_text(path, text)
 
 
-def export_policy(run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: int | None = None) -> pathlib.Path:
+def export_policy(
+    run_dir: str | pathlib.Path, dest: str | pathlib.Path, step: int | None = None
+) -> pathlib.Path:
     """Copy a run's recipe and parameters (msgpack) into `dest`, a small self-contained policy."""
     from flax import serialization
 

@@ -128,12 +128,16 @@ class SceneConfig:
         if self.n_substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.n_substeps}")
         if min(self.n_solver_iterations) < 1:
-            raise ValueError(f"solver iterations and line-search iterations must be >= 1, got {self.n_solver_iterations}")
+            raise ValueError(
+                f"solver iterations and line-search iterations must be >= 1, got {self.n_solver_iterations}"
+            )
         x_max = robot.ARENA_BOUNDS[1]
         if not 0.5 < self.field_half_length < x_max:
             raise ValueError(f"field_half_length must be in (0.5, {x_max}), got {self.field_half_length}")
         if self.arena == "soccer" and not 4 * self.params.ball_radius < self.goal_width < 1.5:
-            raise ValueError(f"goal_width must be between two ball diameters and 1.5 m, got {self.goal_width}")
+            raise ValueError(
+                f"goal_width must be between two ball diameters and 1.5 m, got {self.goal_width}"
+            )
         self.params.validate()
 
 
@@ -267,8 +271,12 @@ def _add_ball(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     p = cfg.params
     body = spec.worldbody.add_body(name="ball", pos=[0, 0, p.ball_radius])
     if cfg.fidelity == "planar":
-        body.add_joint(name="ball_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0], damping=p.ball_damping)
-        body.add_joint(name="ball_y", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0], damping=p.ball_damping)
+        body.add_joint(
+            name="ball_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0], damping=p.ball_damping
+        )
+        body.add_joint(
+            name="ball_y", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0], damping=p.ball_damping
+        )
         aff = BALL_WALL_BIT
     else:
         body.add_freejoint(name="ball_root")
@@ -443,7 +451,9 @@ def build(cfg: SceneConfig) -> Scene:
         grip_actuator=np.array([[aid(p + "grip_l"), aid(p + "grip_r")] for p in names], np.int32),
         tyre_geom=np.array([[gid(p + "tyre_l"), gid(p + "tyre_r")] for p in names], np.int32),
         hull_geom=np.array([gid(p + "hull") for p in names], np.int32),
-        robot_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "chassis") for p in names], np.int32),
+        robot_body=np.array(
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p + "chassis") for p in names], np.int32
+        ),
         ball_qpos_adr=ball_q,
         ball_qvel_adr=ball_v,
         ball_geom=ball_geom,

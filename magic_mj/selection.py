@@ -70,13 +70,18 @@ def select_checkpoint(
     run = pathlib.Path(run)
     exp = runs.assemble(runs.with_task(runs.read_run_recipe(run), None, **(task_overrides or {})))
     ckpt_dir = run / "checkpoints"
-    nothing = ValueError(f"{str(run)!r} has no checkpoints to select from (an exported policy has one set of parameters)")
+    nothing = ValueError(
+        f"{str(run)!r} has no checkpoints to select from (an exported policy has one set of parameters)"
+    )
     if not ckpt_dir.is_dir():
         raise nothing
     env, policy = exp.env, exp.policy
     like = jax.eval_shape(lambda k: policy.init(k, env.n_agents), jax.random.key(0))
     evaluate_params = acting.episode_runner(
-        env, lambda params: runs.run_actor(exp, params, deterministic=mode == "deterministic"), episodes, batch=batch
+        env,
+        lambda params: runs.run_actor(exp, params, deterministic=mode == "deterministic"),
+        episodes,
+        batch=batch,
     )
     rows = []
     with ckpt_lib.Checkpointer(ckpt_dir, read_only=True) as ckpt:
@@ -116,7 +121,9 @@ def _check_reported(row: dict[str, float], metric: str, min_feasible: float | No
     if min_feasible is not None and "feasible" not in row:
         raise ValueError(f"--min-feasible: {task} has no Robotarium feasibility checks (a robot task has)")
     if metric not in row:
-        raise ValueError(f"{task} does not report {metric!r}; choose one of {', '.join(m for m in HIGHER_IS_BETTER if m in row)}")
+        raise ValueError(
+            f"{task} does not report {metric!r}; choose one of {', '.join(m for m in HIGHER_IS_BETTER if m in row)}"
+        )
 
 
 def _row(step: int, meta: dict[str, Any], metrics: dict[str, np.ndarray]) -> dict[str, float]:

@@ -19,7 +19,9 @@ DEFAULT_TILE_SIZE = (480, 360)
 
 def _check_renderable(env) -> None:
     if env.scene is None:
-        raise ValueError(f"{env.name} has no robot scene to render; rendering covers soccer and pursuit tasks")
+        raise ValueError(
+            f"{env.name} has no robot scene to render; rendering covers soccer and pursuit tasks"
+        )
 
 
 def _actor_for(policy: str, run: str | None, task: str | None, deterministic: bool, task_overrides=None):
@@ -99,7 +101,9 @@ def render_to_file(
     env, actor = _actor_for(policy, run, task, deterministic, task_overrides)
     _check_renderable(env)
     if camera not in render.camera_names(env.scene.model):
-        raise ValueError(f"unknown camera {camera!r}; valid cameras: {', '.join(render.camera_names(env.scene.model))}")
+        raise ValueError(
+            f"unknown camera {camera!r}; valid cameras: {', '.join(render.camera_names(env.scene.model))}"
+        )
     recs = record_episodes(env, actor, episodes, seed)
     t1 = time.perf_counter()
     path = render.render_episodes(env.scene, recs, out, width=width, height=height, camera=camera, fmt=fmt,

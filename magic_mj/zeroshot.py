@@ -76,13 +76,20 @@ def summarize(per_episode: np.ndarray) -> dict[str, Any]:
         curve_se = (np.std(per_episode, axis=0, ddof=1) / math.sqrt(b)).tolist()
     else:
         se, curve_se = math.nan, [math.nan] * k
-    return {"mean": float(per_episode.mean()), "se": se, "curve": per_episode.mean(0).tolist(), "curve_se": curve_se}
+    return {
+        "mean": float(per_episode.mean()),
+        "se": se,
+        "curve": per_episode.mean(0).tolist(),
+        "curve_se": curve_se,
+    }
 
 
 def unseen_env(spec: multitask.TaskSpec, loaded: multitask.LoadedMultiTask, episodes: int) -> MetaEnv:
     """The unseen task as batches of `episodes` sequential episodes, checked against the policy."""
     meta = loaded.recipe.meta
-    env = MetaEnv(spec.build(), MetaConfig(episodes=episodes, meta_state=meta is not None and meta.meta_state))
+    env = MetaEnv(
+        spec.build(), MetaConfig(episodes=episodes, meta_state=meta is not None and meta.meta_state)
+    )
     trained = [e.env if isinstance(e, MetaEnv) else e for e in loaded.envs]
     multitask.check_unseen(env, loaded.policy.obs_size, trained, spec.label)
     return env
@@ -132,7 +139,9 @@ def plot(result: dict[str, Any], path: pathlib.Path) -> None:
                 y, se = np.array(m["curve"]), np.nan_to_num(np.array(m["curve_se"], dtype=float))
                 ax.plot(x, y, marker="o", label=label)
                 ax.fill_between(x, y - se, y + se, alpha=0.2)
-        ax.set_title(f"{name.replace('_', ' ')} per episode ({result['method']}{', meta' if result['meta'] else ''})")
+        ax.set_title(
+            f"{name.replace('_', ' ')} per episode ({result['method']}{', meta' if result['meta'] else ''})"
+        )
         ax.set_xlabel("episode of the batch")
         if ax.lines:
             ax.legend(fontsize="small")

@@ -8,7 +8,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # Tests run a few steps of many programs: compile time is most of the suite's time. XLA:CPU's
 # backend optimisations cost more to compile than they save at these sizes (test_randomize.py: 247 s
 # -> 195 s on one core of this CPU). Inherited by the CLI subprocesses the tests start.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true")
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+)
 
 from magic_mj.platform import pin_single_core_on_cpu_hosts  # noqa: E402
 
@@ -27,6 +29,10 @@ import jax  # noqa: E402
 
 # Exported, so the CLI subprocesses the tests start share it (magic_mj.cli._setup_jax reads it)
 # instead of writing to the user's ~/.cache/magic_mj/jax.
-_CACHE = pathlib.Path(os.environ.setdefault("MAGIC_MJ_JAX_CACHE", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache")))
+_CACHE = pathlib.Path(
+    os.environ.setdefault(
+        "MAGIC_MJ_JAX_CACHE", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache")
+    )
+)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -59,8 +59,13 @@ def test_multitask_and_zeroshot_tables_group_by_method(tmp_path):
     got = table("table_4_2", tmp_path / "runs", tmp_path / "t42")
     assert set(got) == {"MT-MAGIC", "Meta-MAGIC", "MT-TarMAC-IC3Net"}
     best = sum(curve[-10:]) / 10
-    assert abs(got["MT-MAGIC"]["n4"]["mean"] - (best + 0.5)) < 1e-9 and abs(got["MT-MAGIC"]["n4"]["se"] - 0.5) < 1e-9
+    assert (
+        abs(got["MT-MAGIC"]["n4"]["mean"] - (best + 0.5)) < 1e-9
+        and abs(got["MT-MAGIC"]["n4"]["se"] - 0.5) < 1e-9
+    )
     assert got["Meta-MAGIC"]["n5"]["thesis"] == [12.93, 0.04] and got["MT-MAGIC"]["seeds"] == 2
     got = table("table_4_4", tmp_path / "runs", tmp_path / "t44")
-    assert got["Meta-MAGIC"]["n3"]["mean"] == 14.0 and "MT-TarMAC-IC3Net" not in got  # it has no zero-shot result
+    assert (
+        got["Meta-MAGIC"]["n3"]["mean"] == 14.0 and "MT-TarMAC-IC3Net" not in got
+    )  # it has no zero-shot result
     assert (tmp_path / "t44.png").stat().st_size > 1000

@@ -14,7 +14,9 @@ def test_top_level_help_in_a_fresh_process():
     assert proc.returncode == 0 and "usage" in proc.stdout.lower() and "train" in proc.stdout
 
 
-@pytest.mark.parametrize("cmd", ["train", "eval", "select-checkpoint", "render", "demo", "robustness", "bench"])
+@pytest.mark.parametrize(
+    "cmd", ["train", "eval", "select-checkpoint", "render", "demo", "robustness", "bench"]
+)
 def test_every_subcommand_has_help(cmd, capsys):
     rc, out, _ = main_in_process(capsys, cmd, "--help")
     assert rc == 0 and "usage" in out.lower() and cmd in out
@@ -28,7 +30,20 @@ def test_every_subcommand_has_help(cmd, capsys):
         (("train", "--out", "/proc/magic_mj_cannot_write"), "cannot"),
         (("train", "--config", "train/no-such-recipe.toml"), "no recipe file"),
         (("eval", "--run", "/tmp/magic_mj_no_such_run"), "not a magic_mj run"),
-        (("render", "--policy", "scripted", "--task", "soccer-3v2", "--camera", "drone", "--out", "/tmp/x.mp4"), "unknown camera"),
+        (
+            (
+                "render",
+                "--policy",
+                "scripted",
+                "--task",
+                "soccer-3v2",
+                "--camera",
+                "drone",
+                "--out",
+                "/tmp/x.mp4",
+            ),
+            "unknown camera",
+        ),
         (("render", "--policy", "random", "--out", "/proc/x.mp4"), "/proc"),
         (("robustness", "--run", "/tmp/r", "--param", "gravity"), "unknown perturbation parameter"),
         (("robustness", "--run", "/tmp/r", "--param", "mass", "--levels", "0,1.5"), "physical range"),
@@ -70,7 +85,9 @@ def policy_dir(tmp_path_factory):
     from magic_mj import fileio, runs
 
     d = tmp_path_factory.mktemp("policy")
-    recipe = runs.Recipe.from_dict({"task": "toy-comm", "method": "magic", "policy_overrides": {"hid_size": 8}})
+    recipe = runs.Recipe.from_dict(
+        {"task": "toy-comm", "method": "magic", "policy_overrides": {"hid_size": 8}}
+    )
     exp = runs.assemble(recipe)
     params = exp.policy.init(jax.random.key(0), exp.env.n_agents)
     runs.write_recipe(d, exp.recipe)
@@ -89,7 +106,19 @@ def run_cli(capsys, *args):
 
 
 def test_eval_of_a_run_prints_json(policy_dir, capsys):
-    out = run_cli(capsys, "eval", "--run", policy_dir, "--episodes", 2, "--batch", 2, "--mode", "deterministic", "--json")
+    out = run_cli(
+        capsys,
+        "eval",
+        "--run",
+        policy_dir,
+        "--episodes",
+        2,
+        "--batch",
+        2,
+        "--mode",
+        "deterministic",
+        "--json",
+    )
     result = json.loads(out)
     assert result["task"] == "toy-comm" and result["results"]["deterministic"]["episodes"] == 2
     assert 0 <= result["results"]["deterministic"]["success"]["mean"] <= 1
@@ -107,11 +136,15 @@ def test_robustness_writes_plot_and_json(policy_dir, tmp_path, capsys):
                   "--episodes", 2, "--batch", 2, "--out", tmp_path / "r.png")  # fmt: skip
     result = json.loads(out)
     assert result["param"] == "message_dropout" and len(result["runs"][str(policy_dir)]) == 1
-    assert (tmp_path / "r.png").stat().st_size > 0 and json.loads((tmp_path / "r.json").read_text())["levels"] == [0.5]
+    assert (tmp_path / "r.png").stat().st_size > 0 and json.loads((tmp_path / "r.json").read_text())[
+        "levels"
+    ] == [0.5]
 
 
 def test_bench_on_a_robot_scene_prints_json(capsys):
-    out = run_cli(capsys, "bench", "--scene", "pursuit-2", "--batch", 2, "--steps", 2, "--cpu-steps", 10, "--json")
+    out = run_cli(
+        capsys, "bench", "--scene", "pursuit-2", "--batch", 2, "--steps", 2, "--cpu-steps", 10, "--json"
+    )
     result = json.loads(out)
     assert result["fidelity"] == "planar" and result["mode"] == "task" and result["env_steps_per_s"] > 0
 
@@ -134,7 +167,11 @@ def test_demo_renders_the_shipped_policy(tmp_path, capsys):
     assert cli_lib.Demo().policy == "soccer-3v2-magic-cbf"
     assert cli_lib.main(["demo", "--policy", "soccer-9v9", "--out", str(tmp_path / "x.mp4")]) == 2
     err = capsys.readouterr().err
-    assert "no shipped policy 'soccer-9v9'" in err and "soccer-3v2-magic-cbf" in err and not (tmp_path / "x.mp4").exists()
+    assert (
+        "no shipped policy 'soccer-9v9'" in err
+        and "soccer-3v2-magic-cbf" in err
+        and not (tmp_path / "x.mp4").exists()
+    )
 
 
 def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
@@ -154,7 +191,9 @@ def test_the_shipped_barrier_policy_loads_with_the_certificate_in_its_env():
     start = runs.read_run_recipe(loaded.recipe.init_from)
     assert start.init_from == "docs/results/soccer-2m/ks-magic-s1/policy"
     kick = runs.load_recipe("train/soccer-3v2-magic-ppo-kickstart-1m.toml")
-    assert runs.read_run_recipe(start.init_from) == dataclasses.replace(kick, train=dataclasses.replace(kick.train, seed=1))
+    assert runs.read_run_recipe(start.init_from) == dataclasses.replace(
+        kick, train=dataclasses.replace(kick.train, seed=1)
+    )
     phases = (start.init_from, loaded.recipe.init_from, shipped_dir)
     steps = [json.loads((ROOT / p / "summary.json").read_text())["env_steps"] for p in phases]
     assert steps[-1] == loaded.recipe.train.total_steps and abs(sum(steps) - 10_000_000) < 10_000
@@ -187,7 +226,9 @@ def test_the_barrier_refund_recipes_are_what_the_shipped_policy_ran(method):
         start = runs.read_run_recipe(shipped.init_from)
         for ran, total in ((start, 9_000_000), (shipped, 2_242_560)):
             assert (ran.train.seed, ran.train.checkpoint_every, ran.train.total_steps) == (1, 40, total)
-            train = dataclasses.replace(ran.train, seed=0, total_steps=2_000_000, checkpoint_every=20, lr=1e-3)
+            train = dataclasses.replace(
+                ran.train, seed=0, total_steps=2_000_000, checkpoint_every=20, lr=1e-3
+            )
             assert dataclasses.replace(ran, init_from=None, train=train) == recipe
 
 
@@ -243,7 +284,18 @@ def test_train_init_from_starts_from_the_given_parameters(policy_dir, tmp_path, 
 
 
 def test_train_init_from_refuses_another_policy_or_no_run_and_writes_nothing(policy_dir, tmp_path, capsys):
-    base = ("train", "--task", "toy-comm", "--num-envs", 2, "--rollout-len", 2, "--total-steps", 4, "--no-progress")
+    base = (
+        "train",
+        "--task",
+        "toy-comm",
+        "--num-envs",
+        2,
+        "--rollout-len",
+        2,
+        "--total-steps",
+        4,
+        "--no-progress",
+    )
     for extra, message in (((policy_dir, "--policy-override", "hid_size=16"), "do not fit this run's policy"),
                            ((tmp_path / "nothing",), "is not a run directory or exported policy")):  # fmt: skip
         rc, out, err = main_in_process(capsys, *base, "--out", tmp_path / "run", "--init-from", *extra)

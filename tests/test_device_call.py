@@ -41,7 +41,9 @@ def check_call(rc, text, out, runs):
     # What the device may bring back: at most 8 files, each at most 16 MiB, no deeper folders.
     files = sorted(f.name for f in out.iterdir())
     grid = ["policies-grid.tgz"] if any(r.startswith(("pp-", "tj-")) for r in runs) else []
-    assert files == sorted(["bench.tgz", "log.txt", *grid, "policies-robot.tgz", "runs.tgz", "status.txt", "videos.tgz"])
+    assert files == sorted(
+        ["bench.tgz", "log.txt", *grid, "policies-robot.tgz", "runs.tgz", "status.txt", "videos.tgz"]
+    )
     assert all(f.stat().st_size <= 16 * 2**20 for f in out.iterdir())
     with tarfile.open(out / "bench.tgz") as t:
         rows = [json.loads(line) for line in t.extractfile("./bench.jsonl").read().decode().splitlines()]
@@ -103,7 +105,9 @@ def test_device_kit_lists_what_the_device_lacks_and_checks_the_carried_size():
     # The tree travels with every call beside the kit (.whl and .gl: 23.9 MiB, 2026-12-18), so
     # committed results must leave it room: packed checkpoints once pushed a call over the limit.
     tree_mib = float(re.search(r"tree ([0-9.]+)", p.stdout).group(1))
-    assert tree_mib <= 64 - KIT_MIB, f"the tracked tree is {tree_mib} MiB: a device call carrying the kit would exceed 64 MiB"
+    assert tree_mib <= 64 - KIT_MIB, (
+        f"the tracked tree is {tree_mib} MiB: a device call carrying the kit would exceed 64 MiB"
+    )
     p = kit(SIZE_ONLY="1", LIMIT_MIB="1", PY=sys.executable)
     assert p.returncode == 1 and "FAILED" in p.stderr and "over the 1 MiB limit" in p.stderr
 
@@ -128,7 +132,9 @@ def test_long_call_trains_resumes_on_the_next_call_and_packs_each_run(tmp_path):
     with tarfile.open(first) as t:
         names = t.getnames()
     assert "t31-s0/metrics.csv" in names and "t31-s0.log" in names
-    assert len({n.split("/")[2] for n in names if n.startswith("t31-s0/checkpoints/") and n.count("/") > 2}) == 1
+    assert (
+        len({n.split("/")[2] for n in names if n.startswith("t31-s0/checkpoints/") and n.count("/") > 2}) == 1
+    )
     # A fresh machine: no runs dir, the first call's packed run carried in .device/resume/.
     resume = tmp_path / "repo-resume"
     resume.mkdir()

@@ -52,7 +52,11 @@ def test_seeds_reproduce_and_differ():
 def test_soccer_exposes_the_three_attackers_not_the_padding_row():
     env = environment("soccer-3v2", seed=0)
     n_pad = env.env.n_agents
-    assert n_pad == 4 and env.action_spec().shape == (3, 2) and env.observation_spec().shape == (3, env.env.obs_size)
+    assert (
+        n_pad == 4
+        and env.action_spec().shape == (3, 2)
+        and env.observation_spec().shape == (3, env.env.obs_size)
+    )
     np.testing.assert_array_equal(env.action_spec().maximum, env.env.action_spec.high)  # wheel speeds, rad/s
     d = environment("soccer-3v2", seed=0, kind="discrete")
     assert d.action_spec().shape == (3,) and d.action_spec().maximum == d.env.action_spec.n_actions - 1

@@ -33,7 +33,13 @@ def test_gpu_bench_exits_nonzero_when_a_row_fails(tmp_path, monkeypatch, capsys,
 
 
 def test_eval_scripts_import_magic_mj_without_sys_path_edits():
-    for name in ("gpu_bench.py", "table_comm_efficiency.py", "table_baselines.py", "bench_render.py", "bench_policies.py"):
+    for name in (
+        "gpu_bench.py",
+        "table_comm_efficiency.py",
+        "table_baselines.py",
+        "bench_render.py",
+        "bench_policies.py",
+    ):
         assert "sys.path" not in (ROOT / "eval" / name).read_text(), name
     from eval import table_comm_efficiency  # the shared helpers come from magic_mj.results
 
@@ -164,7 +170,9 @@ def test_gpu_call_10min_trains_then_evaluates_each_seed(tmp_path, evaluate):
     work, env = _fake_device(tmp_path)
     log = pathlib.Path(env.pop("_log"))
     env.update(SEEDS="0,2", BUDGET="77", EVAL=evaluate)
-    r = subprocess.run(["bash", "eval/gpu_call_10min.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["bash", "eval/gpu_call_10min.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr + r.stdout
     calls = log.read_text().splitlines()
     assert "train --config train/soccer-3v2-gpu-10min.toml" in calls[0]
@@ -190,11 +198,15 @@ def test_gpu_call_eval_evaluates_a_carried_run_and_profiles_on_request(tmp_path)
     work, env = _fake_device(tmp_path)
     log = pathlib.Path(env.pop("_log"))
     env.update(RUN=".runs/gpu10", SEEDS="1", PROFILE="1", PROFILE_ONLY="physics", PROFILE_VARIANTS="after")
-    r = subprocess.run(["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr + r.stdout
     calls = log.read_text().splitlines()
     assert calls[0].startswith("-m magic_mj.cli eval --run .runs/gpu10/seed1/best --episodes 1000")
     assert calls[1].startswith("eval/gpu_profile.py") and "--only physics --variants after" in calls[1]
     env.pop("RUN")
-    r = subprocess.run(["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["bash", "eval/gpu_call_eval.sh"], cwd=work, env=env, capture_output=True, text=True, timeout=60
+    )
     assert r.returncode != 0 and "RUN" in r.stderr

@@ -72,7 +72,11 @@ def reported(name, errors):
         keys = ("robots_outside_boundaries", "robots_too_close", "exceeded_actuator_limits")
         return [errors.get(k, 0) for k in keys]
     if name == "a36625d-github":
-        return [max(errors.get("boundary", {0: 0}).values()), max(errors.get("collision", {0: 0}).values()), errors.get("actuator", 0)]
+        return [
+            max(errors.get("boundary", {0: 0}).values()),
+            max(errors.get("collision", {0: 0}).values()),
+            errors.get("actuator", 0),
+        ]
     return [errors.get("boundary", 0), errors.get("collision", 0), errors.get("actuator", 0)]
 
 
@@ -83,7 +87,11 @@ def crowded_run(rng, n_steps=60, n=6):
     """A crowded run near the corner: robots wander in a 0.5 m box that straddles the boundary,
     so pairs and boundary crossings both occur, under commands that sometimes exceed the limit."""
     poses = np.stack(
-        [rng.uniform(1.35, 1.75, (n_steps, n)), rng.uniform(0.75, 1.15, (n_steps, n)), rng.uniform(-np.pi, np.pi, (n_steps, n))],
+        [
+            rng.uniform(1.35, 1.75, (n_steps, n)),
+            rng.uniform(0.75, 1.15, (n_steps, n)),
+            rng.uniform(-np.pi, np.pi, (n_steps, n)),
+        ],
         axis=-1,
     )
     wheels = rng.uniform(-14.0, 14.0, (n_steps, n, 2))
@@ -105,7 +113,10 @@ def test_counts_equal_each_release_on_a_crowded_run(name):
     assert all(e > 0 for e in expected), expected  # every check really fired
     np.testing.assert_allclose(got, expected, atol=1e-3)
     if profile.collision_count == "pair" and profile.boundary_count != "robot-max":
-        per_step = [feasibility.step_counts(jnp.asarray(poses[t]), jnp.asarray(wheels[t]), profile=profile) for t in range(len(poses))]
+        per_step = [
+            feasibility.step_counts(jnp.asarray(poses[t]), jnp.asarray(wheels[t]), profile=profile)
+            for t in range(len(poses))
+        ]
         summed = [sum(float(c[k]) for c in per_step) for k in ("boundary", "collision", "wheel_limit")]
         np.testing.assert_allclose(summed, expected, atol=1e-3)
 
@@ -114,11 +125,20 @@ def test_an_isolated_pair_counts_once_and_flags_both():
     poses = jnp.array([[0.0, 0.0, 0.0], [0.12, 0.0, 0.0], [1.0, 0.5, 0.0]])
     counts = feasibility.step_counts(poses, jnp.zeros((3, 2)))
     assert float(counts["collision"]) == 1.0
-    np.testing.assert_array_equal(np.asarray(feasibility.check(poses, jnp.zeros((3, 2)))["collision"]), [True, True, False])
+    np.testing.assert_array_equal(
+        np.asarray(feasibility.check(poses, jnp.zeros((3, 2)))["collision"]), [True, True, False]
+    )
     # Two robots out of bounds in one iteration: V2 counts the iteration once, PyPI 0.0.0 per robot.
     out = jnp.array([[1.65, 0.0, 0.0], [-1.65, 0.0, 0.0], [0.0, 0.0, 0.0]])
     assert float(feasibility.step_counts(out, jnp.zeros((3, 2)))["boundary"]) == 1.0
-    assert float(feasibility.step_counts(out, jnp.zeros((3, 2)), profile=feasibility.get_profile("pypi-0.0.0"))["boundary"]) == 2.0
+    assert (
+        float(
+            feasibility.step_counts(out, jnp.zeros((3, 2)), profile=feasibility.get_profile("pypi-0.0.0"))[
+                "boundary"
+            ]
+        )
+        == 2.0
+    )
 
 
 def test_profiles_and_their_errors():
@@ -137,7 +157,9 @@ def test_profiles_and_their_errors():
     with pytest.raises(ValueError, match="base_length"):
         dataclasses.replace(default, base_length=-0.1)
     with pytest.raises(ValueError, match="trajectory_counts"):
-        feasibility.step_counts(jnp.zeros((2, 3)), jnp.zeros((2, 2)), profile=feasibility.get_profile("a36625d-github"))
+        feasibility.step_counts(
+            jnp.zeros((2, 3)), jnp.zeros((2, 2)), profile=feasibility.get_profile("a36625d-github")
+        )
 
 
 def test_soccer_env_counts_a_robot_past_the_boundary():

@@ -58,11 +58,15 @@ def mutate(rng: random.Random) -> dict:
 
 
 def snapshot(d: pathlib.Path) -> dict:
-    return {str(p.relative_to(d)): (p.read_bytes(), p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()}
+    return {
+        str(p.relative_to(d)): (p.read_bytes(), p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()
+    }
 
 
 def test_200_mutated_recipes_end_in_rc_0_or_one_line(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(train_lib, "run_training", lambda *a, **k: {"updates": 0, "env_steps": 0, "env_sps": 0.0, "final": {}})
+    monkeypatch.setattr(
+        train_lib, "run_training", lambda *a, **k: {"updates": 0, "env_steps": 0, "env_sps": 0.0, "final": {}}
+    )
     existing = tmp_path / "existing"
     (tmp_path / "base.json").write_text(json.dumps(BASE))
     assert cli.main(["train", "--config", str(tmp_path / "base.json"), "--out", str(existing)]) == 0
@@ -91,7 +95,9 @@ def test_200_mutated_recipes_end_in_rc_0_or_one_line(tmp_path, monkeypatch, caps
             else:  # an accepted resume may only change what a resumed run may change
                 now = runs.read_run_recipe(existing).to_dict()
                 changed = {k for k in own["train"] if own["train"][k] != now["train"][k]}
-                assert {k: v for k, v in own.items() if k != "train"} == {k: v for k, v in now.items() if k != "train"}
+                assert {k: v for k, v in own.items() if k != "train"} == {
+                    k: v for k, v in now.items() if k != "train"
+                }
                 assert changed <= RESUMABLE, changed
                 (existing / "recipe.json").write_text(runs.recipe_text(runs.Recipe.from_dict(own)))
                 pristine = snapshot(existing)
@@ -112,7 +118,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 COMMITTED = sorted(
     p
     for p in (ROOT / "train").glob("*.toml")
-    if not p.name.startswith(("mt-", "meta-")) and "[[phase]]" not in p.read_text()  # pipelines: tests/learn/test_pipeline.py
+    if not p.name.startswith(("mt-", "meta-"))
+    and "[[phase]]" not in p.read_text()  # pipelines: tests/learn/test_pipeline.py
 )
 HOSTILE = [float("nan"), float("inf"), -float("inf"), 10**12, 2**63, -(2**40), 1e308, -1e-300, 0, -1, 0.5, 1.5,
            True, "abc", "", None, [], {"x": 1}, [float("nan")], "inf", "NaN", 3]  # fmt: skip
@@ -140,7 +147,9 @@ def _mutate_committed(rng: random.Random, d: dict) -> tuple[dict, list[str]]:
             key = rng.choice(list(table) + ["max_steps", "n_agents", "hid_size", "dr_mass", "bogus"])
             table[key] = rng.choice(HOSTILE)
         elif kind < 0.85:  # a top-level key
-            d[rng.choice(["task", "method", "policy_preset", "init_from", "bogus", "train"])] = rng.choice(HOSTILE)
+            d[rng.choice(["task", "method", "policy_preset", "init_from", "bogus", "train"])] = rng.choice(
+                HOSTILE
+            )
         else:
             path = rng.choice(list(paths(d)))
             parent = d
@@ -231,7 +240,12 @@ def test_accepted_mutations_train_one_update_at_toy_scale(tmp_path, capsys):
         except ONE_LINE_ERRORS:
             continue
         cfg = plan.experiment.recipe.train
-        if cfg.learner != "ppo" or plan.experiment.recipe.task != "toy-comm" or cfg.num_envs > 16 or cfg.rollout_len > 16:
+        if (
+            cfg.learner != "ppo"
+            or plan.experiment.recipe.task != "toy-comm"
+            or cfg.num_envs > 16
+            or cfg.rollout_len > 16
+        ):
             continue  # toy scale only, and one compile shape per learner family
         d.setdefault("train", {})["total_steps"] = cfg.num_envs * cfg.rollout_len  # one update
         path = tmp_path / f"accepted{ran}.json"

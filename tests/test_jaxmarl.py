@@ -23,7 +23,10 @@ STEPS = 45  # > 2 episodes of grid-pp-easy (20 steps) in every env
 
 def _random_actions(env, key, n):
     keys = jax.random.split(key, len(env.agents))
-    return {a: jax.vmap(env.action_space(a).sample)(jax.random.split(k, n)) for a, k in zip(env.agents, keys, strict=True)}
+    return {
+        a: jax.vmap(env.action_space(a).sample)(jax.random.split(k, n))
+        for a, k in zip(env.agents, keys, strict=True)
+    }
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +70,9 @@ def test_jit_vmap_64_envs_under_jaxmarl_logwrapper(grid_rollout):
     )
     first_end = np.argmax(all_done, axis=0)  # the first episode of each env
     ret0 = np.array([rew["agent_0"][: t + 1, e].sum() for e, t in enumerate(first_end)])
-    np.testing.assert_allclose(info["returned_episode_returns"][first_end, np.arange(N_ENVS), 0], ret0, rtol=1e-5)
+    np.testing.assert_allclose(
+        info["returned_episode_returns"][first_end, np.arange(N_ENVS), 0], ret0, rtol=1e-5
+    )
     # `episode/<metric>` is 0 except where an episode ended.
     assert np.all(info["episode/steps_taken"][~all_done] == 0)
 
@@ -109,9 +114,15 @@ def test_soccer_through_the_adapter_matches_the_env():
     np.testing.assert_array_equal(obs["agent_2"], state.env_state.obs[:, 2])
     assert np.all(state.env_state.obs[:, 3] == 0)  # the padding row, not an agent
     prims = (1, 4, 7)  # a different wheel primitive per attacker
-    acts = {a: jnp.full((2, 1), p, jnp.int32) for a, p in zip(env.agents, prims, strict=True)}  # IPPO's [1] per agent
+    acts = {
+        a: jnp.full((2, 1), p, jnp.int32) for a, p in zip(env.agents, prims, strict=True)
+    }  # IPPO's [1] per agent
     obs1, state1, rew1, dones1, _ = step(jax.random.split(jax.random.key(1), 2), state, acts)
-    wheels = np.clip(actions.to_wheel_commands(base.config.action, jnp.array([*prims, 0])), -robot.MAX_WHEEL_SPEED, robot.MAX_WHEEL_SPEED)
+    wheels = np.clip(
+        actions.to_wheel_commands(base.config.action, jnp.array([*prims, 0])),
+        -robot.MAX_WHEEL_SPEED,
+        robot.MAX_WHEEL_SPEED,
+    )
     np.testing.assert_allclose(state1.env_state.task.last_wheels[0, :3], wheels[:3], atol=1e-5)
     assert np.all(state1.env_state.task.last_wheels[:, 3] == 0)  # the padding row drives nothing
     np.testing.assert_array_equal(obs1["agent_0"], state1.env_state.obs[:, 0])
@@ -171,7 +182,9 @@ def test_invalid_discrete_actions_are_flagged_and_made_safe():
     np.testing.assert_array_equal(np.asarray(infos["invalid_actions"]), [1.0, 1.0, 1.0])
     stay = {a: jnp.asarray(4) for a in env.agents}
     _, want, _, _, ok = step(jax.random.key(1), state, stay)
-    np.testing.assert_array_equal(np.asarray(after.env_state.physics.predator_pos), np.asarray(want.env_state.physics.predator_pos))
+    np.testing.assert_array_equal(
+        np.asarray(after.env_state.physics.predator_pos), np.asarray(want.env_state.physics.predator_pos)
+    )
     np.testing.assert_array_equal(np.asarray(ok["invalid_actions"]), [0.0, 0.0, 0.0])
     _, _, _, _, mixed = step(jax.random.key(1), state, {**stay, "agent_1": jnp.asarray(2.0)})
     np.testing.assert_array_equal(np.asarray(mixed["invalid_actions"]), [0.0, 0.0, 0.0])

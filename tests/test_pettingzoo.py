@@ -143,11 +143,15 @@ def test_readme_snippets_run():
     assert jm["obs"]["agent_0"].shape == (64, 29) and jm["dones"]["__all__"].shape == (64,)
 
 
-@pytest.mark.parametrize("bad, shown", [(1.7, "1.7"), (2.5, "2.5"), (float("nan"), "nan"), (99, "99"), (-1, "-1")])
+@pytest.mark.parametrize(
+    "bad, shown", [(1.7, "1.7"), (2.5, "2.5"), (float("nan"), "nan"), (99, "99"), (-1, "-1")]
+)
 def test_discrete_actions_that_are_not_indices_are_refused_by_value(envs, bad, shown):
     env = MagicMJParallelEnv(envs["grid-pp-easy"])
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=rf"action of agent_1 is {re.escape(shown)}.*integers in \[0, 5\)") as e:
+    with pytest.raises(
+        ValueError, match=rf"action of agent_1 is {re.escape(shown)}.*integers in \[0, 5\)"
+    ) as e:
         env.step({"agent_0": 0, "agent_1": bad, "agent_2": 0})
     assert "2147483648" not in str(e.value)
     # an integral float is an index, as numpy's sampling may give
@@ -165,14 +169,23 @@ def test_readme_pettingzoo_snippet_runs_headless_with_mujoco_gl_unset(tmp_path):
     section = text.split("## Using it from PettingZoo / JaxMARL", 1)[1].split("\n## ", 1)[0]
     block = re.findall(r"```python\n(.*?)```", section, flags=re.S)[0]
     script = tmp_path / "snippet.py"
-    script.write_text(block + "\nimport os\nassert frame.shape == (480, 640, 3) and frame.any()\nprint(os.environ['MUJOCO_GL'])\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}
+    script.write_text(
+        block
+        + "\nimport os\nassert frame.shape == (480, 640, 3) and frame.any()\nprint(os.environ['MUJOCO_GL'])\n"
+    )
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")
+    }
     env["JAX_PLATFORMS"] = "cpu"
     # the tests' compilation cache (conftest), so the snippet's compile is read back, not redone
     env["JAX_COMPILATION_CACHE_DIR"] = os.environ["MAGIC_MJ_JAX_CACHE"]
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
     root = pathlib.Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "egl"

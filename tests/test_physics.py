@@ -29,7 +29,9 @@ class Rig:
         # The C MuJoCo twin runs the full solver (4 Newton iterations, 8 line-search steps), so the
         # MJX-vs-C tests also check that the training scene's `scene.DEFAULT_SOLVER` (planar: 1, 4)
         # gives the physics of a converged solve.
-        self.cpu = CpuPhysics(scene.build(scene.SceneConfig(fidelity=fidelity, solver_iterations=4, solver_ls_iterations=8)))
+        self.cpu = CpuPhysics(
+            scene.build(scene.SceneConfig(fidelity=fidelity, solver_iterations=4, solver_ls_iterations=8))
+        )
         self.step = jax.jit(self.phys.step)
         chunk = 250
 
@@ -46,7 +48,9 @@ class Rig:
     def _speeds(self, ps):
         """[2]: the fastest robot's linear speed and the ball's, m/s."""
         v = self.phys.robot_velocities(ps)
-        return jnp.stack([jnp.max(jnp.linalg.norm(v[:, :2], axis=1)), jnp.linalg.norm(self.phys.ball_velocity(ps))])
+        return jnp.stack(
+            [jnp.max(jnp.linalg.norm(v[:, :2], axis=1)), jnp.linalg.norm(self.phys.ball_velocity(ps))]
+        )
 
     def state(self, poses, ball=(0.0, -0.8)):
         return self.phys.make_state(jnp.asarray(poses, jnp.float32), jnp.asarray(ball, jnp.float32))
@@ -137,7 +141,9 @@ def test_ball_damping_mjx_equals_c_mujoco(rig):
     _, (_, _, speeds) = rig.run_chunk(ps, jnp.zeros((rig.chunk, 5, 2)))
     mjx_speed, cpu = np.asarray(speeds)[:100, 1], np.array(cpu)
     t = robot.CONTROL_DT * np.arange(1, 101)
-    print(f"ball speed after 1 s / 3.3 s: MJX {mjx_speed[29]:.4f} / {mjx_speed[99]:.4f}, C {cpu[29]:.4f} / {cpu[99]:.4f}")
+    print(
+        f"ball speed after 1 s / 3.3 s: MJX {mjx_speed[29]:.4f} / {mjx_speed[99]:.4f}, C {cpu[29]:.4f} / {cpu[99]:.4f}"
+    )
     np.testing.assert_allclose(mjx_speed, cpu, rtol=0.02)
     np.testing.assert_allclose(cpu, 0.6 * np.exp(-t / tau), rtol=0.03)
     np.testing.assert_allclose(mjx_speed, 0.6 * np.exp(-t / tau), rtol=0.03)
@@ -184,7 +190,13 @@ def test_long_random_drive_stays_finite_inside_and_solid(rig):
         rig.cpu.step(cmds[k])
         if k % 5 == 0:
             s = jax.tree.map(jnp.asarray, rig.cpu.state())
-            trace.append((np.asarray(rig.phys.robot_poses(s)), np.asarray(rig.phys.ball_position(s)), np.asarray(rig._speeds(s))))
+            trace.append(
+                (
+                    np.asarray(rig.phys.robot_poses(s)),
+                    np.asarray(rig.phys.ball_position(s)),
+                    np.asarray(rig._speeds(s)),
+                )
+            )
     _assert_drive(*_check_drive(*(np.array(x) for x in zip(*trace, strict=True))))
     # MJX on the same commands.
     mjx_steps = n_steps if rig.phys.planar else 1000
@@ -383,7 +395,9 @@ def test_planar_and_wheeled_agree(planar, wheeled):
     p, w = out["planar"], out["wheeled"]
     heading_gap = np.abs(np.angle(np.exp(1j * (p[:, 2] - w[:, 2]))))
     position_gap = np.linalg.norm(p[:, :2] - w[:, :2], axis=1)
-    print(f"planar vs wheeled over 5.4 s: heading {heading_gap.max():.4f} rad, position {position_gap.max():.4f} m")
+    print(
+        f"planar vs wheeled over 5.4 s: heading {heading_gap.max():.4f} rad, position {position_gap.max():.4f} m"
+    )
     assert np.linalg.norm(p[-1, :2] - np.array(SPREAD[0][:2])) > 0.3  # a real path, not a standstill
     assert heading_gap.max() < 0.12, heading_gap.max()
     assert position_gap.max() < 0.04, position_gap.max()
@@ -412,7 +426,10 @@ def test_commands_beyond_the_wheel_limit_are_clipped(rig):
             rig.cpu.step(cmds[k])
         cpu_qpos.append(rig.cpu.data.qpos.copy())
     np.testing.assert_array_equal(cpu_qpos[0], cpu_qpos[1])
-    moved = np.asarray(rig.phys.robot_poses(jax.tree.map(jnp.asarray, rig.cpu.state())))[:, :2] - np.array(SPREAD)[:, :2]
+    moved = (
+        np.asarray(rig.phys.robot_poses(jax.tree.map(jnp.asarray, rig.cpu.state())))[:, :2]
+        - np.array(SPREAD)[:, :2]
+    )
     assert np.linalg.norm(moved, axis=1).max() <= 40 * robot.CONTROL_DT * robot.MAX_LINEAR_SPEED + 0.005
     with pytest.raises(ValueError, match="NaN"):
         rig.cpu.step(np.full((5, 2), np.nan))

@@ -88,7 +88,9 @@ def test_message_dropout_one_equals_no_comm():
     env = magic_mj.make("toy-comm")
     spec = env.action_spec
     assert spec == spaces.discrete(spec.n_actions)
-    policy = make_policy("magic", obs_size=env.obs_size, action_spec=spec, hid_size=16, gat_hid_size=8, gat_encoder_out_size=8)
+    policy = make_policy(
+        "magic", obs_size=env.obs_size, action_spec=spec, hid_size=16, gat_hid_size=8, gat_encoder_out_size=8
+    )
     blocked = make_policy("magic", obs_size=env.obs_size, action_spec=spec, hid_size=16, gat_hid_size=8,
                           gat_encoder_out_size=8, comm_blocked=True)  # fmt: skip
     params = policy.init(KEY, env.n_agents)

@@ -52,7 +52,9 @@ def write(path: pathlib.Path, recipe: dict) -> pathlib.Path:
 
 
 def snapshot(d: pathlib.Path) -> dict:
-    return {str(p.relative_to(d)): (p.read_bytes(), p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()}
+    return {
+        str(p.relative_to(d)): (p.read_bytes(), p.stat().st_mtime_ns) for p in d.rglob("*") if p.is_file()
+    }
 
 
 @pytest.fixture
@@ -97,7 +99,9 @@ def test_resume_may_change_what_does_not_alter_an_update(run_dir, trained, capsy
         ({"seed": -3}, "seed must be >= 0"),
     ],
 )
-def test_wrongly_typed_train_values_are_one_line_and_make_no_run_dir(tmp_path, trained, capsys, change, message):
+def test_wrongly_typed_train_values_are_one_line_and_make_no_run_dir(
+    tmp_path, trained, capsys, change, message
+):
     recipe = {**RECIPE, "train": {**RECIPE["train"], **change}}
     rc, _, err = train(capsys, "--config", write(tmp_path / "r.json", recipe), "--out", tmp_path / "new")
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1, err
@@ -115,7 +119,10 @@ def test_toml_float_for_an_int_is_refused(tmp_path, trained, capsys):
     [
         (("--train-override", "checkpoint_every=abc"), "checkpoint_every = 'abc': expected an integer"),
         (("--task-override", "max_steps=abc"), "max_steps = 'abc': expected an integer"),
-        (("--task", "pursuit-2", "--task-override", "decision_every=2.5"), "decision_every = 2.5: expected an integer"),
+        (
+            ("--task", "pursuit-2", "--task-override", "decision_every=2.5"),
+            "decision_every = 2.5: expected an integer",
+        ),
         (("--train-override", "ppo.epochs=0"), "epochs >= 1"),
         (("--train-override", "nosuch=1"), "unknown key 'nosuch'"),
         (("--resume-step", "3"), "--resume-step needs --resume"),
@@ -144,7 +151,9 @@ def _checkpointed_run(run_dir: pathlib.Path, steps=(2, 4)) -> None:
         for s in steps:
             ck.save(s, state, state.params, {**meta, "update": s, "env_steps": s * cfg.steps_per_update})
     rows = "".join(f"{u},{u * 16},{u * 0.5},0.1\r\n" for u in range(1, steps[-1] + 1))
-    (run_dir / "metrics.csv").write_text("update,env_steps,time_s,success\r\n" + rows + "5,80,2.")  # torn last row
+    (run_dir / "metrics.csv").write_text(
+        "update,env_steps,time_s,success\r\n" + rows + "5,80,2."
+    )  # torn last row
 
 
 def test_a_damaged_newest_checkpoint_resumes_from_the_previous_one(run_dir, trained, capsys):
@@ -183,7 +192,10 @@ def test_a_gzipped_metrics_log_reads_as_the_log_and_names_a_damaged_row(tmp_path
     (tmp_path / "metrics.csv").write_text(log)
     (tmp_path / "metrics.csv.gz").write_bytes(gzip.compress(log.encode()))
     plain, packed = (fileio.read_metrics_csv(tmp_path / n) for n in ("metrics.csv", "metrics.csv.gz"))
-    assert packed[0] == plain[0] == ["update", "success"] and packed[1][0] == plain[1][0] == {"update": 1.0, "success": 0.5}
+    assert packed[0] == plain[0] == ["update", "success"] and packed[1][0] == plain[1][0] == {
+        "update": 1.0,
+        "success": 0.5,
+    }
     assert len(packed[1]) == 2 and packed[1][1]["success"] != packed[1][1]["success"]  # nan
     (tmp_path / "metrics.csv.gz").write_bytes(gzip.compress((log + "3,x\n").encode()))
     with pytest.raises(fileio.MetricsFileError, match=r"metrics.csv.gz: line 4"):

@@ -22,7 +22,9 @@ def robotarium_threshold(dxu: np.ndarray) -> np.ndarray:
     )
     to_thresh = np.absolute(dxdd) > max_wheel
     dxdd[to_thresh] = max_wheel * np.sign(dxdd[to_thresh])
-    return np.vstack((wheel_radius / 2 * (dxdd[0, :] + dxdd[1, :]), wheel_radius / base_length * (dxdd[1, :] - dxdd[0, :])))
+    return np.vstack(
+        (wheel_radius / 2 * (dxdd[0, :] + dxdd[1, :]), wheel_radius / base_length * (dxdd[1, :] - dxdd[0, :]))
+    )
 
 
 def test_published_constants():
@@ -43,7 +45,9 @@ def test_clipping_matches_robotarium_on_random_commands():
     # The wheel path the env uses: convert, clip each wheel, and it is the same command.
     left, right = robot.uni_to_diff(v, w)
     clipped = robot.clip_wheels(np.stack([left, right], -1))
-    np.testing.assert_allclose(np.vstack(robot.diff_to_uni(clipped[:, 0], clipped[:, 1])), expected, atol=1e-12)
+    np.testing.assert_allclose(
+        np.vstack(robot.diff_to_uni(clipped[:, 0], clipped[:, 1])), expected, atol=1e-12
+    )
     # Many of the samples saturate a wheel, so the clip is really exercised.
     assert np.mean(np.abs(np.stack([left, right])) > robot.MAX_WHEEL_SPEED) > 0.3
 

@@ -37,10 +37,14 @@ def test_every_checkpoint_is_evaluated_and_the_best_is_chosen(run_dir, selected)
     assert len(set(returns)) > 1, "the checkpoints' validation returns should differ (lr 0.05)"
     best = selected["selected"]
     assert best["return"] == max(returns)
-    assert best["update"] == max(r["update"] for r in rows if r["return"] == best["return"])  # ties: the later one
+    assert best["update"] == max(
+        r["update"] for r in rows if r["return"] == best["return"]
+    )  # ties: the later one
     for name in ("selection.json", "selection.csv", "selection.png", "recipe.json", "params.msgpack"):
         assert (run_dir / "best" / name).is_file(), name
-    assert json.loads((run_dir / "best" / "selection.json").read_text())["selected"]["update"] == best["update"]
+    assert (
+        json.loads((run_dir / "best" / "selection.json").read_text())["selected"]["update"] == best["update"]
+    )
     assert (run_dir / "best" / "selection.csv").read_text().count("\n") == 1 + len(rows)
 
 

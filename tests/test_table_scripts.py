@@ -38,7 +38,9 @@ def test_table_3_1_takes_each_seeds_best_smoothed_steps(tmp_path):
     assert math.isclose(row["mean"], 13.5) and math.isclose(row["se"], 0.5)
     assert row["thesis"] == [12.72, 0.03] and row["env_steps"] == 17000
     # Runs of different lengths: each one's length and where its best was reached.
-    by_run = dict(zip(row["runs"], zip(row["env_steps_per_run"], row["best_at_env_steps"], strict=True), strict=True))
+    by_run = dict(
+        zip(row["runs"], zip(row["env_steps_per_run"], row["best_at_env_steps"], strict=True), strict=True)
+    )
     assert by_run == {"s0": (15000, 15000), "s1": (17000, 15000)}
     assert "| 1.5e+04-1.7e+04 |" in (tmp_path / "out/t31.md").read_text()
 
@@ -106,4 +108,7 @@ def test_comm_efficiency_table_evaluates_runs_with_and_without_links(tmp_path):
     assert row["method"] == "magic" and row["env_steps"] == 32
     assert 0 < row["density"] <= 1 and 1 <= row["steps"] <= 4 and 1 <= row["steps_blocked"] <= 4
     assert math.isclose(row["improvement"], row["steps_blocked"] - row["steps"])
-    assert out.with_suffix(".png").stat().st_size > 1000 and "| magic | 1 |" in out.with_suffix(".md").read_text()
+    assert (
+        out.with_suffix(".png").stat().st_size > 1000
+        and "| magic | 1 |" in out.with_suffix(".md").read_text()
+    )

@@ -46,7 +46,9 @@ class MagicMJDmEnv(dm_env.Environment):
 
     def __init__(self, env: Env, seed: int | None = None):
         if not isinstance(env, Env):
-            raise ValueError(f"MagicMJDmEnv wraps a magic_mj Env (magic_mj.make(...)), got {type(env).__name__}")
+            raise ValueError(
+                f"MagicMJDmEnv wraps a magic_mj Env (magic_mj.make(...)), got {type(env).__name__}"
+            )
         self.env = env
         self._rows = multiagent.agent_rows(env)
         if seed is None:
@@ -61,7 +63,9 @@ class MagicMJDmEnv(dm_env.Environment):
             shape = (k,) if spec.n_heads == 1 else (k, spec.n_heads)
             self._action_spec = specs.BoundedArray(shape, np.int32, 0, spec.n_actions - 1, name="action")
         else:
-            self._action_spec = specs.BoundedArray((k, spec.dim), np.float32, spec.low, spec.high, name="action")
+            self._action_spec = specs.BoundedArray(
+                (k, spec.dim), np.float32, spec.low, spec.high, name="action"
+            )
         self._obs_spec = specs.Array((k, env.obs_size), np.float32, name="observation")
         self._reward_spec = specs.Array((k,), np.float32, name="reward")
         self._discount_spec = specs.BoundedArray((), np.float32, 0.0, 1.0, name="discount")
@@ -76,7 +80,9 @@ class MagicMJDmEnv(dm_env.Environment):
         if self._needs_reset:
             return self.reset()
         self._state = self.env.step(self._state, self._full_action(action))
-        s = jax.device_get({k: getattr(self._state, k) for k in ("obs", "reward", "terminated", "truncated", "metrics")})
+        s = jax.device_get(
+            {k: getattr(self._state, k) for k in ("obs", "reward", "terminated", "truncated", "metrics")}
+        )
         obs = self._observation(np.asarray(s["obs"]))
         reward = np.asarray(s["reward"], np.float32)[self._rows]
         if bool(s["terminated"]) or bool(s["truncated"]):
@@ -106,7 +112,9 @@ class MagicMJDmEnv(dm_env.Environment):
         a = np.asarray(action)
         want = self._action_spec.shape
         if a.shape != want:
-            raise ValueError(f"{self.env.name}: action has shape {a.shape}, expected {want} (one row per agent)")
+            raise ValueError(
+                f"{self.env.name}: action has shape {a.shape}, expected {want} (one row per agent)"
+            )
         dtype = multiagent.action_dtype(self.env)
         fractional = np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a) & (a == np.round(a)))
         if dtype == np.int32 and fractional:

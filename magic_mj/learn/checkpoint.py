@@ -345,13 +345,17 @@ def resumable_step(
     directory = pathlib.Path(directory)
     if not directory.is_dir():
         if step is not None:
-            raise CorruptCheckpointError(f"no checkpoint for update {step}: {str(directory)!r} does not exist")
+            raise CorruptCheckpointError(
+                f"no checkpoint for update {step}: {str(directory)!r} does not exist"
+            )
         return None, []
     with Checkpointer(directory, read_only=True) as ckpt:
         steps = ckpt.steps()
         if step is not None:
             if step not in steps:
-                raise CorruptCheckpointError(f"no checkpoint for update {step} in {str(directory)!r} (have {steps})")
+                raise CorruptCheckpointError(
+                    f"no checkpoint for update {step} in {str(directory)!r} (have {steps})"
+                )
             meta = ckpt.read_meta(step)
             if check is not None:
                 check(meta)

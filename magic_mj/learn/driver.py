@@ -119,7 +119,11 @@ def _first_non_finite(metrics: dict[str, np.ndarray], n: int) -> tuple[int, str]
 
 @jax.jit
 def _all_finite(tree) -> jax.Array:
-    leaves = [jax.numpy.isfinite(x).all() for x in jax.tree.leaves(tree) if jax.numpy.issubdtype(x.dtype, jax.numpy.inexact)]
+    leaves = [
+        jax.numpy.isfinite(x).all()
+        for x in jax.tree.leaves(tree)
+        if jax.numpy.issubdtype(x.dtype, jax.numpy.inexact)
+    ]
     return jax.numpy.all(jax.numpy.stack(leaves)) if leaves else jax.numpy.asarray(True)
 
 
@@ -165,7 +169,9 @@ def run_training(
     ckpt = ckpt_lib.Checkpointer(out / "checkpoints", max_to_keep=config.keep_checkpoints)
     try:
         key = jax.random.key(config.seed)
-        found = ckpt_lib.resume_point(ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE_FIELDS)
+        found = ckpt_lib.resume_point(
+            ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE_FIELDS
+        )
         if found is not None:
             state, latest, saved = found
             start = (latest, int(saved.get("env_steps", latest * config.steps_per_update)))
@@ -220,7 +226,11 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
     def save(u, st):
         if not bool(_all_finite(st.params)):  # once per checkpoint: the save syncs anyway
             last = ckpt.latest_step()
-            kept = f"the newest checkpoint, update {last}, is the last finite state" if last else "no checkpoint saved"
+            kept = (
+                f"the newest checkpoint, update {last}, is the last finite state"
+                if last
+                else "no checkpoint saved"
+            )
             raise NonFiniteError(f"training diverged: the parameters after update {u} are not finite; not saved "
                                  f"({kept})")  # fmt: skip
         ckpt.save(u, st, st.params, {**meta, "update": u, "env_steps": steps})
@@ -251,7 +261,11 @@ def _loop(config, fns, state, start_at, out, ckpt, meta, progress, callbacks):
             if diverged is not None:
                 i, name = diverged
                 last = ckpt.latest_step()
-                kept = f"the newest checkpoint, update {last}, is the last finite state" if last else "no checkpoint saved"
+                kept = (
+                    f"the newest checkpoint, update {last}, is the last finite state"
+                    if last
+                    else "no checkpoint saved"
+                )
                 raise NonFiniteError(f"training diverged: {name} is not finite at update {u + i + 1}; stopped without "
                                      f"saving it ({kept})")  # fmt: skip
             stop = stop or graceful.requested is not None
@@ -295,7 +309,9 @@ def _summary(meta, logger, updates, steps, start, start_steps, stop, compile_s, 
         "train_s": train_s,
         "env_sps": (steps - start_steps) / train_s if train_s > 0 else math.nan,
         "final": {k: _nanmean([r[k] for r in last]) for k in (logger.columns or ()) if k not in _BOOKKEEPING},
-        "last": ({k: (v if math.isfinite(v) else None) for k, v in logger.rows[-1].items()} if logger.rows else {}),
+        "last": (
+            {k: (v if math.isfinite(v) else None) for k, v in logger.rows[-1].items()} if logger.rows else {}
+        ),
         "success": window_success(logger.rows),
         "files": {
             "csv": "metrics.csv",

@@ -66,7 +66,9 @@ FIXED_TEAM_METHODS = {
     "gacomm": "GA-Comm fixes its team size (the reference's baselines/ga_comm.py sizes its masks and "
     "reshapes by args.nagents) and its hard attention reads the other agents as an ordered sequence",
 }
-RESUMABLE = tuple(f"config.train.{f.split('.', 1)[1]}" for f in train_lib.RESUMABLE_FIELDS) + ("config.init_from",)
+RESUMABLE = tuple(f"config.train.{f.split('.', 1)[1]}" for f in train_lib.RESUMABLE_FIELDS) + (
+    "config.init_from",
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -153,16 +155,22 @@ class MultiTaskRecipe:
         if self.batching not in BATCHINGS:
             raise ValueError(f"batching must be one of {BATCHINGS}, got {self.batching!r}")
         if self.method in FIXED_TEAM_METHODS:
-            raise ValueError(f"{self.method} cannot train across team sizes: {FIXED_TEAM_METHODS[self.method]}")
+            raise ValueError(
+                f"{self.method} cannot train across team sizes: {FIXED_TEAM_METHODS[self.method]}"
+            )
         if self.rounds_per_epoch < 1 or self.pad_agents < 0:
             raise ValueError("rounds_per_epoch must be >= 1 and pad_agents >= 0")
         if self.meta is not None and self.meta.returns == "episode":
             if self.train.learner != "reinforce":
-                raise ValueError("meta returns = 'episode' (returns cut at inner episode ends) is a REINFORCE "
-                                 f"setting; PPO's GAE runs over the meta-episode, got learner {self.train.learner!r}")
+                raise ValueError(
+                    "meta returns = 'episode' (returns cut at inner episode ends) is a REINFORCE "
+                    f"setting; PPO's GAE runs over the meta-episode, got learner {self.train.learner!r}"
+                )
             if self.train.mean_ratio != 0:
-                raise ValueError("meta returns = 'episode' cuts only the individual return chain: it needs "
-                                 f"train.mean_ratio = 0, got {self.train.mean_ratio}")
+                raise ValueError(
+                    "meta returns = 'episode' cuts only the individual return chain: it needs "
+                    f"train.mean_ratio = 0, got {self.train.mean_ratio}"
+                )
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -261,12 +269,15 @@ def check_unseen(env: Env, obs_size: int, trained: Sequence[Env], label: str) ->
 
 def check_agent_agnostic(policy: Policy, team_sizes: Sequence[int]) -> None:
     """ValueError if the policy's parameter shapes depend on the number of agents."""
+
     def shapes(n: int) -> tuple:
         params = jax.eval_shape(lambda k: policy.init(k, n), jax.random.key(0))
         return tuple(tuple(x.shape) for x in jax.tree.leaves(params))
 
     if len({shapes(n) for n in sorted(set(team_sizes))}) > 1:
-        raise ValueError(f"{policy.name}'s parameters depend on the team size; it cannot train across team sizes")
+        raise ValueError(
+            f"{policy.name}'s parameters depend on the team size; it cannot train across team sizes"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,7 +399,9 @@ def concat_envs(trajs: Sequence[Trajectory]) -> Trajectory:
     parts = {}
     for f in dataclasses.fields(Trajectory):
         axis = 0 if f.name in ("init_carry", "last_value") else 1
-        parts[f.name] = jax.tree.map(lambda *xs, a=axis: jnp.concatenate(xs, a), *[getattr(t, f.name) for t in trajs])
+        parts[f.name] = jax.tree.map(
+            lambda *xs, a=axis: jnp.concatenate(xs, a), *[getattr(t, f.name) for t in trajs]
+        )
     return Trajectory(**parts)
 
 
@@ -406,7 +419,9 @@ def union_learner(config: train_lib.TrainConfig, spec, policy: Policy, optimizer
     shared = {k: getattr(config, k) for k in names}
     shared.update(truncation=config.resolved_truncation, bound=config.action_bound)
     if config.learner == "ppo":
-        ppo = functools.partial(ppo_update, policy=policy, spec=spec, optimizer=optimizer, config=config.ppo, **shared)
+        ppo = functools.partial(
+            ppo_update, policy=policy, spec=spec, optimizer=optimizer, config=config.ppo, **shared
+        )
         return lambda params, opt_state, trajs, key: ppo(params, opt_state, concat_envs(trajs), key)
     loss_kw = dict(shared, mean_ratio=config.mean_ratio, loss_alive=config.resolved_loss_alive)
 
@@ -414,13 +429,19 @@ def union_learner(config: train_lib.TrainConfig, spec, policy: Policy, optimizer
         counts = [loss_steps(t, config.cut) for t in trajs]
         parts = [reinforce_loss(params, policy, spec, t, **loss_kw) for t in trajs]
         total = sum(counts)
-        metrics = {k: sum(m[k] * c for (_, m), c in zip(parts, counts, strict=True)) / total for k in parts[0][1]}
+        metrics = {
+            k: sum(m[k] * c for (_, m), c in zip(parts, counts, strict=True)) / total for k in parts[0][1]
+        }
         return metrics["loss"], metrics
 
     def learn(params, opt_state, trajs, key):
         (_, metrics), grads = jax.value_and_grad(union_loss, has_aux=True)(params, trajs)
         updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, {**metrics, "grad_norm": optax.tree.norm(grads)}
+        return (
+            optax.apply_updates(params, updates),
+            opt_state,
+            {**metrics, "grad_norm": optax.tree.norm(grads)},
+        )
 
     return learn
 
@@ -533,7 +554,9 @@ def run_multitask(
 def _start_state(recipe, fns, ckpt, meta, resume, out):
     """(state, (round, env steps)) to start from: the latest checkpoint, or fresh (fine-tuned)."""
     key = jax.random.key(recipe.train.seed)
-    found = ckpt_lib.resume_point(ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE, unit="round")
+    found = ckpt_lib.resume_point(
+        ckpt, meta, fns.init, key, resume=resume, out=out, ignore=RESUMABLE, unit="round"
+    )
     if found is not None:
         state, latest, saved = found
         return state, (latest, int(saved.get("env_steps", latest * fns.steps_per_round)))
@@ -552,7 +575,9 @@ def load_init_params(run_dir: str | pathlib.Path, like: Any) -> Any:
     try:
         params = ckpt_lib.load_params(run_dir, like=like)
     except ckpt_lib.CorruptCheckpointError as e:
-        raise ValueError(f"init_from {str(run_dir)!r}: its parameters do not fit this recipe's policy ({e})") from e
+        raise ValueError(
+            f"init_from {str(run_dir)!r}: its parameters do not fit this recipe's policy ({e})"
+        ) from e
     from magic_mj import runs
 
     if not runs.same_shapes(params, like):
@@ -637,7 +662,9 @@ def _loop(recipe, fns, state, start_at, out, ckpt, meta, progress, callbacks):
         bar.close()
         logger.close()
     meta = {**meta, "stopped_by": graceful.requested}
-    return _summary(recipe, logger, meta, r, (start_at[1], steps), start, stop, (chunks.compile_s, train_s), out)
+    return _summary(
+        recipe, logger, meta, r, (start_at[1], steps), start, stop, (chunks.compile_s, train_s), out
+    )
 
 
 class _Chunks:

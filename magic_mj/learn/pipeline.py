@@ -115,7 +115,9 @@ class Pipeline:
     def members(self) -> tuple[Member, ...]:
         """seeds x lr_scales, seed-major; labelled seed<S> when no learning rate is swept."""
         return tuple(
-            Member(s, x, f"seed{s}" if not self.sweep else f"seed{s}-lr{x:g}") for s in self.seeds for x in self.lr_scales
+            Member(s, x, f"seed{s}" if not self.sweep else f"seed{s}-lr{x:g}")
+            for s in self.seeds
+            for x in self.lr_scales
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -216,7 +218,9 @@ def from_dict(d: Mapping[str, Any]) -> Pipeline:
     if not isinstance(seeds, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise PipelineError(f"seeds must be a list of integers, got {seeds!r}")
     scales = d.get("lr_scales", [1.0])
-    if not isinstance(scales, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in scales):
+    if not isinstance(scales, list) or not all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in scales
+    ):
         raise PipelineError(f"lr_scales must be a list of numbers, got {scales!r}")
     budget = d.get("time_budget")
     if budget is not None:
@@ -401,7 +405,9 @@ def _prepare(pipeline: Pipeline, k: int) -> _Programs:
     t0 = time.perf_counter()
     exp = runs.assemble(pipeline.phases[k].recipe)
     cfg = exp.recipe.train
-    fns = train_lib.make_train(cfg, exp.env, exp.policy, link_mask_fn=exp.link_mask_fn, lr_scale_slot=pipeline.sweep)
+    fns = train_lib.make_train(
+        cfg, exp.env, exp.policy, link_mask_fn=exp.link_mask_fn, lr_scale_slot=pipeline.sweep
+    )
     vinit, vupdate = jax.vmap(fns.init), jax.vmap(fns.update)
     keys = _stack_keys(pipeline.members)
     init = jax.jit(vinit).lower(keys).compile()
@@ -490,7 +496,9 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
                 lasts = [logs[s].last_success() for s in seeds]
                 bar.set_postfix_str(_postfix(lasts, now))
                 if u % cfg.checkpoint_every == 0 or u >= cfg.num_updates:
-                    _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, pipeline.select.candidates)
+                    _checkpoint(
+                        ckpt, u, state, meta, logs, members, out, exp, last, pipeline.select.candidates
+                    )
             else:
                 stopped_by = "total_steps"
         finally:

@@ -286,7 +286,9 @@ def rollout(
         out, carry, action, log_prob, pol_keys, link = act(es, rs.carry, ks)
         nxt = jax.vmap(env.step)(es, action)
         trunc_value = trunc_values(nxt, carry, ks[3], out)
-        record = _record(env, es, nxt, rs, out, action, log_prob, pol_keys, link, trunc_value, active, teacher)
+        record = _record(
+            env, es, nxt, rs, out, action, log_prob, pol_keys, link, trunc_value, active, teacher
+        )
         if active is None:
             return (_advance(rs, nxt, carry, out.comm_action, init_carry, None, nxt.done), None, None), record
         taken = taken + active

@@ -166,12 +166,17 @@ class TrainConfig:
             need(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         need(self.reset_pool_size >= 0, f"reset_pool_size must be >= 0, got {self.reset_pool_size}")
         need(self.lr > 0, f"lr must be > 0, got {self.lr}")
-        need(self.lr_schedule in ("constant", "linear"), f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
+        need(
+            self.lr_schedule in ("constant", "linear"),
+            f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}",
+        )
         need(0 <= self.lr_end <= 1, f"lr_end is a fraction of lr in [0, 1], got {self.lr_end}")
         need(0 < self.gamma <= 1, f"gamma must be in (0, 1], got {self.gamma}")
         need(0 <= self.mean_ratio <= 1, f"mean_ratio must be in [0, 1], got {self.mean_ratio}")
         need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or None")
-        need(self.teacher_coef >= 0 and self.teacher_steps >= 0, "teacher_coef and teacher_steps must be >= 0")
+        need(
+            self.teacher_coef >= 0 and self.teacher_steps >= 0, "teacher_coef and teacher_steps must be >= 0"
+        )
         need(
             self.teacher_coef == 0 or self.learner == "ppo",
             "teacher_coef (kickstarting from the scripted heuristic) is implemented for learner='ppo' only",
@@ -369,7 +374,13 @@ def make_train(
 
         def learn(params, opt_state, traj, key, update_index):
             return ppo_update(
-                params, opt_state, traj, key, config=config.ppo, teacher_coef=teacher_coef(update_index), **common
+                params,
+                opt_state,
+                traj,
+                key,
+                config=config.ppo,
+                teacher_coef=teacher_coef(update_index),
+                **common,
             )
 
     def init(key: jax.Array) -> TrainState:

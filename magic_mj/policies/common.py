@@ -187,7 +187,9 @@ class ModulePolicy:
 
     def apply_with_intermediates(self, params, obs, alive, carry, key, **kw):
         """`apply` (same keywords) that also returns the sown intermediates (attention weights, ...)."""
-        (out, new_carry), state = self._apply_module(params, obs, alive, carry, key, mutable=["intermediates"], **kw)
+        (out, new_carry), state = self._apply_module(
+            params, obs, alive, carry, key, mutable=["intermediates"], **kw
+        )
         return out, new_carry, state.get("intermediates", {})
 
     def _apply_module(

@@ -61,8 +61,17 @@ class BarrierConfig:
 
     def validate(self) -> None:
         if not self.safety_radius >= 0.12:
-            raise ValueError(f"barrier safety_radius must be >= 0.12 m (the robot's size), got {self.safety_radius}")
-        for name in ("barrier_gain", "projection_distance", "magnitude_limit", "angular_limit", "wheel_radius", "axle_length"):
+            raise ValueError(
+                f"barrier safety_radius must be >= 0.12 m (the robot's size), got {self.safety_radius}"
+            )
+        for name in (
+            "barrier_gain",
+            "projection_distance",
+            "magnitude_limit",
+            "angular_limit",
+            "wheel_radius",
+            "axle_length",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"barrier {name} must be positive, got {getattr(self, name)}")
         if self.iterations < 1:
@@ -101,7 +110,9 @@ def constraints(xp, cfg: BarrierConfig, points, n: int, fixed=None, u_fixed=None
         h = xp.sum(e * e, axis=1) - big_r**2
         sel_i = np.eye(n)[ii]  # [p, n] static selectors: the pair's robots
         sel_j = np.eye(n)[jj]
-        a_pair = (-2.0 * e[:, None, :] * sel_i[:, :, None] + 2.0 * e[:, None, :] * sel_j[:, :, None]).reshape(-1, 2 * n)
+        a_pair = (-2.0 * e[:, None, :] * sel_i[:, :, None] + 2.0 * e[:, None, :] * sel_j[:, :, None]).reshape(
+            -1, 2 * n
+        )
         rows.append(a_pair)
         rhs.append(gain * h**3)
     x0, x1, y0, y1 = cfg.boundary
@@ -205,7 +216,10 @@ def filter_unicycle(xp, fori, cfg: BarrierConfig, poses, dxu, fixed=None):
     dxi = xp.stack([c * v - d * s * w, s * v + d * c * w], axis=1)
     norm = xp.sqrt(xp.sum(dxi * dxi, axis=1))
     u_given = dxi
-    dxi = dxi * xp.where(norm > cfg.magnitude_limit, cfg.magnitude_limit / xp.maximum(norm, 1e-12), 1.0)[:, None]
+    dxi = (
+        dxi
+        * xp.where(norm > cfg.magnitude_limit, cfg.magnitude_limit / xp.maximum(norm, 1e-12), 1.0)[:, None]
+    )
     a, b = constraints(xp, cfg, points, n, fixed, u_given)
     u = solve_qp(xp, fori, a, b, dxi.reshape(-1), cfg.iterations).reshape(n, 2)
     v_new = c * u[:, 0] + s * u[:, 1]

@@ -61,7 +61,9 @@ def _require_simulator():
     except ImportError as e:
         raise CheckError(f"the Robotarium simulator is not installed ({e}); {V2_INSTALL}") from e
     if not hasattr(robotarium.Robotarium, "debug"):
-        raise CheckError(f"the Robotarium simulator at {robotarium.__file__} is not V2 (no Robotarium.debug); {V2_INSTALL}")
+        raise CheckError(
+            f"the Robotarium simulator at {robotarium.__file__} is not V2 (no Robotarium.debug); {V2_INSTALL}"
+        )
 
 
 @contextlib.contextmanager
@@ -104,11 +106,15 @@ def load_experiment(export_dir: str | pathlib.Path):
 
     path = pathlib.Path(export_dir)
     if not (path / "main.py").is_file() or not (path / export.CONFIG_MODULE).is_file():
-        raise CheckError(f"{str(path)!r} is not an exported Robotarium experiment (no main.py / {export.CONFIG_MODULE})")
+        raise CheckError(
+            f"{str(path)!r} is not an exported Robotarium experiment (no main.py / {export.CONFIG_MODULE})"
+        )
     _require_simulator()
     for sibling in ("barrier", "numpy_policy", "world", "experiment_config"):
         sys.modules.pop(sibling, None)  # another export's copies may be imported already
-    spec = importlib.util.spec_from_file_location(f"robotarium_experiment_{abs(hash(str(path.resolve())))}", path / "main.py")
+    spec = importlib.util.spec_from_file_location(
+        f"robotarium_experiment_{abs(hash(str(path.resolve())))}", path / "main.py"
+    )
     module = importlib.util.module_from_spec(spec)
     with _headless():
         spec.loader.exec_module(module)
@@ -155,7 +161,9 @@ def source_run(export_dir, run: str | pathlib.Path | None = None) -> tuple[pathl
     src = config.get("source", {})
     path = pathlib.Path(run if run is not None else src.get("run", ""))
     if not (path / "recipe.json").is_file():
-        raise CheckError(f"magic_mj's run {str(path)!r} of this export is not there; pass --run DIR (the run it was exported from)")
+        raise CheckError(
+            f"magic_mj's run {str(path)!r} of this export is not there; pass --run DIR (the run it was exported from)"
+        )
     return path, (None if run is not None else src.get("step")), dict(src.get("task_overrides", {}))
 
 
@@ -167,7 +175,9 @@ def _load(export_dir, barrier: bool, run=None):
     return runs.load_run(path, step, **overrides)
 
 
-def run_magic_mj(export_dir, episodes: int, *, barrier: bool, deterministic: bool, seed: int = 0, batch: int = 50, run=None):
+def run_magic_mj(
+    export_dir, episodes: int, *, barrier: bool, deterministic: bool, seed: int = 0, batch: int = 50, run=None
+):
     """magic_mj's evaluation of the exported policy from its own draws of the start distribution
     (`acting.run_episodes`, seed `seed`): metrics [episodes] per name, with the boundary and
     collision counts of its trajectories under the simulator's profile (`SIMULATOR_PROFILE`) as
@@ -175,8 +185,13 @@ def run_magic_mj(export_dir, episodes: int, *, barrier: bool, deterministic: boo
     from magic_mj import acting
 
     loaded = _load(export_dir, barrier, run)
-    actor = acting.policy_actor(loaded.policy, loaded.params, loaded.env, deterministic=deterministic,
-                                 bound=acting.recipe_bound(loaded.recipe))  # the bound it was trained with
+    actor = acting.policy_actor(
+        loaded.policy,
+        loaded.params,
+        loaded.env,
+        deterministic=deterministic,
+        bound=acting.recipe_bound(loaded.recipe),
+    )  # the bound it was trained with
     res = acting.run_episodes(loaded.env, actor, episodes, batch=min(batch, episodes), seed=seed, record=True)
     metrics = dict(res.metrics)
     metrics.update(trajectory_robotarium_counts(loaded.env, res.qpos, res.metrics["control_steps"]))
@@ -198,8 +213,13 @@ def run_magic_mj_from(export_dir, starts: np.ndarray, balls: np.ndarray | None, 
 
     loaded = _load(export_dir, barrier, run)
     env = loaded.env
-    actor = acting.policy_actor(loaded.policy, loaded.params, env, deterministic=deterministic,
-                                 bound=acting.recipe_bound(loaded.recipe))
+    actor = acting.policy_actor(
+        loaded.policy,
+        loaded.params,
+        env,
+        deterministic=deterministic,
+        bound=acting.recipe_bound(loaded.recipe),
+    )
     starts = np.asarray(starts, np.float32)
     n_ep = starts.shape[0]
     batch = min(batch, n_ep)
@@ -223,7 +243,9 @@ def run_magic_mj_from(export_dir, starts: np.ndarray, balls: np.ndarray | None, 
     def wave(key, poses, ball):
         k_reset, k_run = jax.random.split(key)
         keys = jax.random.split(k_reset, batch)
-        states = jax.vmap(env.place)(keys, poses, ball) if ball is not None else jax.vmap(env.place)(keys, poses)
+        states = (
+            jax.vmap(env.place)(keys, poses, ball) if ball is not None else jax.vmap(env.place)(keys, poses)
+        )
         init = (states, actor.init(batch), jnp.zeros(batch, bool), jnp.zeros(batch))
         (states, _, _, _), qpos = jax.lax.scan(body, init, jax.random.split(k_run, env.max_steps))
         return states.metrics, jnp.swapaxes(qpos, 0, 1)
@@ -271,7 +293,9 @@ def episode_key(seed: int, episode_seed: int):
     return jax.random.fold_in(jax.random.key(seed), episode_seed)
 
 
-def trajectory_robotarium_counts(env, qpos: np.ndarray, control_steps: np.ndarray, profile: str = SIMULATOR_PROFILE):
+def trajectory_robotarium_counts(
+    env, qpos: np.ndarray, control_steps: np.ndarray, profile: str = SIMULATOR_PROFILE
+):
     """Boundary and collision counts [episodes] of recorded MJX episodes under `profile`'s checks
     and conventions (which sum per iteration: 'robot', 'pair', 'iteration').
 
@@ -312,7 +336,12 @@ class _QposOnly:
 def _stats(values) -> dict[str, float]:
     v = np.asarray(values, np.float64)
     se = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else 0.0
-    return {"mean": float(v.mean()), "se": se, "total": float(v.sum()), "episodes_with": float(np.mean(v > 0))}
+    return {
+        "mean": float(v.mean()),
+        "se": se,
+        "total": float(v.sum()),
+        "episodes_with": float(np.mean(v > 0)),
+    }
 
 
 def compare(sim: list[dict], mj: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -325,7 +354,10 @@ def compare(sim: list[dict], mj: dict[str, np.ndarray]) -> dict[str, Any]:
             "steps_taken": {"robotarium": _stats([r["decisions"] for r in sim]), "magic_mj": _stats(mj["steps_taken"])}}  # fmt: skip
     for sim_key, short, mj_key in KEYS:
         mine = mj[f"sim/{short}"] if f"sim/{short}" in mj else mj[f"feas/{mj_key}_count"]
-        rows[f"{short}_errors"] = {"robotarium": _stats([r["errors"][sim_key] for r in sim]), "magic_mj": _stats(mine)}
+        rows[f"{short}_errors"] = {
+            "robotarium": _stats([r["errors"][sim_key] for r in sim]),
+            "magic_mj": _stats(mine),
+        }
     for extra in ("n_arrived", "ball_touched"):  # the task's own progress measure, where it has one
         if extra in mj and extra in sim[0]:
             rows[extra] = {"robotarium": _stats([r[extra] for r in sim]), "magic_mj": _stats(mj[extra])}
@@ -364,12 +396,16 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
         raise CheckError(f"episodes must be >= 1, got {episodes}")
     path = pathlib.Path(export)
     if not (path / export_lib.CONFIG_MODULE).is_file():
-        raise CheckError(f"{str(path)!r} is not an exported Robotarium experiment (no {export_lib.CONFIG_MODULE})")
+        raise CheckError(
+            f"{str(path)!r} is not an exported Robotarium experiment (no {export_lib.CONFIG_MODULE})"
+        )
     config = export_lib.load_config(path)
     source_run(path, run)  # fail early, before the simulator's episodes, if magic_mj's run is not there
     barrier = config["run"]["barrier"]["enabled"] if barrier is None else barrier
     deterministic = config["run"]["deterministic"] if deterministic is None else deterministic
-    every = run_simulator(path, episodes, seed=seed, barrier=barrier, deterministic=deterministic, progress=progress)
+    every = run_simulator(
+        path, episodes, seed=seed, barrier=barrier, deterministic=deterministic, progress=progress
+    )
     sim = [r for r in every if r["started"]]
     summary = {
         "export": str(path), "task": config["task"]["name"], "method": config["policy"]["method"],
@@ -391,7 +427,9 @@ def robotarium_check(export: str | pathlib.Path, episodes: int = 100, *, barrier
                                    "init_iterations": r["init_iterations"], **{k: r["errors"][k] for k, _, _ in KEYS}}
                                   for r, m in zip(sim, mj["success"], strict=True)]  # fmt: skip
     if own_draws:
-        own = run_magic_mj(path, episodes, barrier=bool(barrier), deterministic=deterministic, seed=seed, run=run)
+        own = run_magic_mj(
+            path, episodes, barrier=bool(barrier), deterministic=deterministic, seed=seed, run=run
+        )
         summary["magic_mj_own_draws"] = {"success": _stats(own["success"]),
                                          **{f"{k}_errors": _stats(own[f"sim/{k}"]) for k in ("boundary", "collision")}}  # fmt: skip
     if out is not None:
@@ -405,7 +443,10 @@ def same_trajectory_counts(per: list[dict[str, Any]]) -> dict[str, Any]:
     """Episodes' `replay_counts` (the simulator's recorded trajectories through both checkers)
     summed: per check the totals of each side and in how many episodes the two counts are equal;
     `equal_episodes` counts the episodes in which all three are."""
-    out: dict[str, Any] = {"episodes": len(per), "equal_episodes": sum(p["robotarium"] == p["magic_mj"] for p in per)}
+    out: dict[str, Any] = {
+        "episodes": len(per),
+        "equal_episodes": sum(p["robotarium"] == p["magic_mj"] for p in per),
+    }
     for _, key, _ in KEYS:
         out[key] = {
             "robotarium": sum(p["robotarium"][key] for p in per),
@@ -416,14 +457,18 @@ def same_trajectory_counts(per: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def format_table(summary: dict[str, Any]) -> str:
-    lines = [f"{summary['task']} ({summary['method']}), {summary['episodes']} episodes in the Robotarium simulator V2 "
-             f"({summary['started']} started), barrier {'on' if summary['barrier'] else 'off'}, "
-             f"{'greedy' if summary['deterministic'] else 'sampled'} actions, simulator profile {SIMULATOR_PROFILE}, "
-             f"commands thresholded for {summary['profile']}",  # fmt: skip
-             f"  {'per episode':18} {'Robotarium simulator':>24} {'magic_mj, same starts':>24}"]
+    lines = [
+        f"{summary['task']} ({summary['method']}), {summary['episodes']} episodes in the Robotarium simulator V2 "
+        f"({summary['started']} started), barrier {'on' if summary['barrier'] else 'off'}, "
+        f"{'greedy' if summary['deterministic'] else 'sampled'} actions, simulator profile {SIMULATOR_PROFILE}, "
+        f"commands thresholded for {summary['profile']}",  # fmt: skip
+        f"  {'per episode':18} {'Robotarium simulator':>24} {'magic_mj, same starts':>24}",
+    ]
     for name, row in summary.get("rows", {}).items():
         a, b = row["robotarium"], row["magic_mj"]
-        lines.append(f"  {name:18} {a['mean']:>14.3f} +- {a['se']:<7.3f} {b['mean']:>14.3f} +- {b['se']:<7.3f}")
+        lines.append(
+            f"  {name:18} {a['mean']:>14.3f} +- {a['se']:<7.3f} {b['mean']:>14.3f} +- {b['se']:<7.3f}"
+        )
     if summary.get("init_iterations"):
         i = summary["init_iterations"]
         lines.append(f"  initialization: {i['mean']:.0f} iterations on average, at most {i['max']:.0f}")
@@ -474,13 +519,17 @@ def replay_counts(poses: np.ndarray, commands: np.ndarray) -> dict[str, dict[str
         r.set_velocities(np.arange(n), commands[t].T.copy())
         checked[t] = np.asarray(r._velocities).T
         before = rejecting()
-        errors = r._validate(errors)  # only ever adds to the counts, so an unchanged pair is a clean iteration
+        errors = r._validate(
+            errors
+        )  # only ever adds to the counts, so an unchanged pair is a clean iteration
         clean += rejecting() == before
     sim = {short: int(errors.get(key, 0)) for key, short, _ in KEYS}
     return {"robotarium": sim, "magic_mj": magic_mj_counts(poses, checked), "clean_iterations": clean}
 
 
-def magic_mj_counts(poses: np.ndarray, commands: np.ndarray, profile: str = SIMULATOR_PROFILE) -> dict[str, int]:
+def magic_mj_counts(
+    poses: np.ndarray, commands: np.ndarray, profile: str = SIMULATOR_PROFILE
+) -> dict[str, int]:
     """magic_mj's Robotarium counts of poses [T, n, 3] and unicycle commands [T, n, 2] (v, w) under
     `profile`'s constants and conventions (`feasibility.trajectory_counts`), computed in float64 as
     the simulator does."""

@@ -86,7 +86,10 @@ def cmd_robotarium_check(a: RobotariumCheck) -> int:
 
         def progress(res, path=a.log):
             with open(path, "a") as f:
-                f.write(json.dumps({k: v for k, v in res.items() if k not in ("poses", "commands", "replay")}) + "\n")
+                f.write(
+                    json.dumps({k: v for k, v in res.items() if k not in ("poses", "commands", "replay")})
+                    + "\n"
+                )
 
     summary = check.robotarium_check(a.export, a.episodes, barrier=barrier, deterministic=deterministic,
                                      seed=a.seed, out=a.out, run=a.run, progress=progress)  # fmt: skip

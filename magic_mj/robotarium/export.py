@@ -95,15 +95,23 @@ def _check_recipe(run_dir: pathlib.Path):
         raise ExportError(f"{str(run_dir)!r} is not a magic_mj run: it has no recipe.json")
     recipe = runs.load_recipe(run_dir / "recipe.json")
     if recipe.method not in SUPPORTED_METHODS:
-        raise ExportError(f"method {recipe.method!r} cannot be exported; supported methods: {', '.join(SUPPORTED_METHODS)}")
+        raise ExportError(
+            f"method {recipe.method!r} cannot be exported; supported methods: {', '.join(SUPPORTED_METHODS)}"
+        )
     need = robots_needed(recipe.task)
     if need is None:
-        raise ExportError(f"task {recipe.task!r} has no robots to put on the Robotarium; export soccer-NvM or pursuit-N runs")
+        raise ExportError(
+            f"task {recipe.task!r} has no robots to put on the Robotarium; export soccer-NvM or pursuit-N runs"
+        )
     if need > MAX_ROBOTS:
-        raise ExportError(f"task {recipe.task!r} needs {need} robots; the Robotarium runs at most {MAX_ROBOTS}")
+        raise ExportError(
+            f"task {recipe.task!r} needs {need} robots; the Robotarium runs at most {MAX_ROBOTS}"
+        )
     has_ckpt = (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir())
     if not (run_dir / "params.msgpack").is_file() and not has_ckpt:
-        raise ExportError(f"run {str(run_dir)!r} has no checkpoint yet (no params.msgpack, no checkpoints/): train it first")
+        raise ExportError(
+            f"run {str(run_dir)!r} has no checkpoint yet (no params.msgpack, no checkpoints/): train it first"
+        )
     return recipe
 
 
@@ -117,7 +125,9 @@ def ball_walls(scene) -> list[list[float]]:
     for g in range(m.ngeom):
         if g == ball or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
             continue
-        if not ((m.geom_contype[g] & m.geom_conaffinity[ball]) or (m.geom_contype[ball] & m.geom_conaffinity[g])):
+        if not (
+            (m.geom_contype[g] & m.geom_conaffinity[ball]) or (m.geom_contype[ball] & m.geom_conaffinity[g])
+        ):
             continue
         if m.geom_bodyid[g] != 0:  # only static walls (world body)
             continue
@@ -258,7 +268,11 @@ def export_robotarium(
     task = task_config(loaded.env)
     overrides = {}
     if task["family"] == "soccer":
-        spacing = start_spacing if start_spacing is not None else (task["soccer"]["start_spacing"] or EXPORT_START_SPACING)
+        spacing = (
+            start_spacing
+            if start_spacing is not None
+            else (task["soccer"]["start_spacing"] or EXPORT_START_SPACING)
+        )
         task["soccer"]["start_spacing"] = float(spacing)
         overrides["start_spacing"] = float(spacing)
     weights = numpy_policy.flatten_params(loaded.params)
@@ -274,13 +288,30 @@ def export_robotarium(
         "policy": policy_config(recipe, loaded.policy, loaded.env),
         "robotarium": ra,
         "weights": layout,
-        "run": {"seed": int(seed), "deterministic": bool(deterministic), "motor_model": bool(motor_model),
-                "barrier": {"enabled": bool(barrier), "trained_with": bool(trained_barrier), "config": bcfg.to_dict()}},  # fmt: skip
-        "source": {"run": str(run_dir.resolve()), "step": step, "task": recipe.task, "method": recipe.method,
-                   "task_overrides": overrides},  # fmt: skip
+        "run": {
+            "seed": int(seed),
+            "deterministic": bool(deterministic),
+            "motor_model": bool(motor_model),
+            "barrier": {
+                "enabled": bool(barrier),
+                "trained_with": bool(trained_barrier),
+                "config": bcfg.to_dict(),
+            },
+        },  # fmt: skip
+        "source": {
+            "run": str(run_dir.resolve()),
+            "step": step,
+            "task": recipe.task,
+            "method": recipe.method,
+            "task_overrides": overrides,
+        },  # fmt: skip
     }
     dest = ckpt_lib.ensure_writable_dir(out)
-    for name in ("weights.npz", "config.json", "README.md"):  # what format 1 exports wrote, refused by the testbed
+    for name in (
+        "weights.npz",
+        "config.json",
+        "README.md",
+    ):  # what format 1 exports wrote, refused by the testbed
         (dest / name).unlink(missing_ok=True)
     shutil.rmtree(dest / "policy", ignore_errors=True)
     buf = _npy_bytes(flat)
@@ -330,11 +361,11 @@ def instructions(dest: pathlib.Path, config: dict) -> str:
     n = t["n_robots"]
     iters = t["max_steps"] * t["decision_every"]
     files = " ".join(EXPORT_FILES)
-    return f"""{t['name']} ({p['method']}) exported to {dest} for the Robotarium (simulator API V2).
+    return f"""{t["name"]} ({p["method"]}) exported to {dest} for the Robotarium (simulator API V2).
 - Upload: {files} (flat; main.py is the main file), {n} robots.
 - Duration: at most {iters} iterations of 0.033 s ({iters * 0.033:.1f} s) after the initialization.
 - Run locally: install the Robotarium simulator V2 from its repository (git clone
   https://github.com/robotarium/robotarium_python_simulator && pip install ./robotarium_python_simulator),
   then `python main.py` in {dest} (`--fast`, `--no-figure`, `--seed N`, `--max-iterations N`).
-- Settings: experiment_config.py, CONFIG["run"]: seed, deterministic, barrier.enabled ({'on' if config['run']['barrier']['enabled'] else 'off'}), motor_model ({'on' if config['run'].get('motor_model') else 'off'}).
+- Settings: experiment_config.py, CONFIG["run"]: seed, deterministic, barrier.enabled ({"on" if config["run"]["barrier"]["enabled"] else "off"}), motor_model ({"on" if config["run"].get("motor_model") else "off"}).
 - Check against magic_mj's own evaluation: magic-mj robotarium-check --export {dest} --episodes 100"""

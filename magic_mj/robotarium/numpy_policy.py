@@ -126,7 +126,9 @@ def graph_attention(p: Params, name, x, adj, heads, out, self_loop_type, average
     """`gat.graph_attention`: x [n, in], adj [n, n] -> [n, out] (average) or [n, heads*out]."""
     n = x.shape[0]
     h = (x @ p(f"{name}/W")).reshape(n, heads, out)
-    att = attention_weights(h, adj, p(f"{name}/a_i"), p(f"{name}/a_j"), self_loop_type, normalize, slope, masking)
+    att = attention_weights(
+        h, adj, p(f"{name}/a_i"), p(f"{name}/a_j"), self_loop_type, normalize, slope, masking
+    )
     y = np.einsum("ijk,jko->iko", att, h)
     y = y.mean(axis=1) if average else y.reshape(n, heads * out)
     if p.has(f"{name}/bias"):
@@ -195,7 +197,9 @@ class NumpyPolicy:
     def _heads(self, feat):
         a = self.action
         if a["kind"] == "discrete":
-            logits = self.p.linear("action_head/linear", feat).reshape(feat.shape[0], a["n_heads"], a["n_actions"])
+            logits = self.p.linear("action_head/linear", feat).reshape(
+                feat.shape[0], a["n_heads"], a["n_actions"]
+            )
             dist = {"logits": log_softmax(logits)}
         else:
             mean = self.p.linear("action_head/mean", feat)
@@ -230,7 +234,10 @@ class NumpyPolicy:
     # --- MAGIC ---------------------------------------------------------------------------------
     def _magic(self, obs, alive, carry, rng, deterministic, gumbel):
         cfg, p = self.cfg, self.p
-        gat_kw = {"slope": cfg["negative_slope"], "masking": "paper" if cfg["variant"] == "paper" else "multiply"}
+        gat_kw = {
+            "slope": cfg["negative_slope"],
+            "masking": "paper" if cfg["variant"] == "paper" else "multiply",
+        }
         paper = cfg["variant"] == "paper"
         x = p.linear("obs_encoder", obs)
         h, c = p.lstm("lstm_cell", x, carry["h"], carry["c"])
@@ -257,9 +264,13 @@ class NumpyPolicy:
         def schedule(name):
             e = encode()
             n, d = e.shape
-            xx = np.concatenate([np.broadcast_to(e[:, None], (n, n, d)), np.broadcast_to(e[None], (n, n, d))], -1)
-            logits = self._mlp(name, xx) if cfg["directed"] else 0.5 * self._mlp(name, xx) + 0.5 * self._mlp(
-                name, np.swapaxes(xx, 0, 1)
+            xx = np.concatenate(
+                [np.broadcast_to(e[:, None], (n, n, d)), np.broadcast_to(e[None], (n, n, d))], -1
+            )
+            logits = (
+                self._mlp(name, xx)
+                if cfg["directed"]
+                else 0.5 * self._mlp(name, xx) + 0.5 * self._mlp(name, np.swapaxes(xx, 0, 1))
             )
             noise = None if argmax else gumbel(logits.shape)
             return hard_gumbel(logits, noise, cfg["gumbel_tau"], argmax)[..., 1] * pair
@@ -319,7 +330,11 @@ class NumpyPolicy:
 
     def _gated_out(self, h, c, graph, n, rng, deterministic, comm_action_one):
         dist, value = self._heads(h)
-        out = {"dist": dist, "value": value, "graphs": np.broadcast_to(graph, (self.cfg["comm_passes"], n, n))}
+        out = {
+            "dist": dist,
+            "value": value,
+            "graphs": np.broadcast_to(graph, (self.cfg["comm_passes"], n, n)),
+        }
         carry = {"h": h, "c": c}
         if self.gated:
             gate = self._gate(h, rng, deterministic)
@@ -339,7 +354,9 @@ class NumpyPolicy:
             att = softmax(scores, axis=-1) * allowed
             m = (att @ v) * alive[:, None]
             h, c = p.lstm("f_module", x + p.linear(self._c_module(i), m), h, c)
-        return self._gated_out(h, c, allowed * alive[:, None], n, rng, deterministic, bool(cfg.get("comm_action_one")))
+        return self._gated_out(
+            h, c, allowed * alive[:, None], n, rng, deterministic, bool(cfg.get("comm_action_one"))
+        )
 
     # --- GA-Comm -------------------------------------------------------------------------------
     def _gacomm(self, obs, alive, carry, rng, deterministic, gumbel):
@@ -353,7 +370,9 @@ class NumpyPolicy:
         if cfg["comm_action_one"]:
             hard = pair
         else:
-            pairs = np.concatenate([np.broadcast_to(h[:, None], (n, n, hid)), np.broadcast_to(h[None], (n, n, hid))], -1)
+            pairs = np.concatenate(
+                [np.broadcast_to(h[:, None], (n, n, hid)), np.broadcast_to(h[None], (n, n, hid))], -1
+            )
             seq = self._bilstm(pairs, (off * mask[None, :]) > 0)
             logits = p.linear("hard_attn_linear", seq)
             argmax = deterministic and cfg["deterministic_scheduler"] == "argmax"

@@ -71,7 +71,9 @@ def wheel_filter(kind: str, cfg: barrier.BarrierConfig | dict | None = None, lea
         fixed = np.asarray(learners, bool)
 
     def apply(poses: jax.Array, wheels: jax.Array) -> jax.Array:
-        out = barrier.filter_wheels(jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32), fixed)
+        out = barrier.filter_wheels(
+            jnp, _fori, bcfg, poses.astype(jnp.float32), wheels.astype(jnp.float32), fixed
+        )
         # The certificate's (v, w) may ask more than a wheel can give; clipped per wheel here, as
         # the exported experiment does before set_velocities, so the wheel-limit check sees what
         # the robot is sent.

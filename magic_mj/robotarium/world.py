@@ -75,7 +75,9 @@ def to_frame(poses, points):
 def rotate_to_frame(poses, vectors):
     vectors = np.broadcast_to(vectors, (poses.shape[0], *vectors.shape[-2:]))
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    return np.stack([c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
+    return np.stack(
+        [c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1
+    )
 
 
 MOTOR_FIELDS = ("mass", "inertia_z", "gain", "force_limit", "substeps")
@@ -122,7 +124,11 @@ class World:
         self.cfg = cfg
         rb = cfg["robot"]
         self.r, self.axle = rb["wheel_radius"], rb["axle_length"]
-        self.max_wheel, self.v_max, self.w_max = rb["max_wheel_speed"], rb["max_linear_speed"], rb["max_turn_rate"]
+        self.max_wheel, self.v_max, self.w_max = (
+            rb["max_wheel_speed"],
+            rb["max_linear_speed"],
+            rb["max_turn_rate"],
+        )
         self.radius = rb["diameter"] / 2
         self.bounds = tuple(rb["arena_bounds"])
         self.max_steps = cfg["max_steps"]
@@ -183,7 +189,9 @@ class World:
             sign = np.where(back, -1.0, 1.0)
         v = np.where(dist < arrive, 0.0, sign * k_v * dist * np.clip(np.cos(err), 0.0, 1.0))
         w = np.where(dist < arrive, 0.0, k_w * err)
-        wheels = np.stack([(2 * v - self.axle * w) / (2 * self.r), (2 * v + self.axle * w) / (2 * self.r)], axis=-1)
+        wheels = np.stack(
+            [(2 * v - self.axle * w) / (2 * self.r), (2 * v + self.axle * w) / (2 * self.r)], axis=-1
+        )
         limit = speed_fraction * self.max_wheel
         peak = np.max(np.abs(wheels), axis=-1, keepdims=True)
         return np.clip(wheels * np.minimum(1.0, limit / np.maximum(peak, 1e-9)), -limit, limit)
@@ -246,7 +254,9 @@ class Soccer(World):
     def _draw(self, rng):
         s = self.s
         na, nd = s["n_attackers"], s["n_defenders"]
-        shift = rng.uniform(0.0, s.get("advance", 0.0)) if s.get("advance", 0.0) > 0 else 0.0  # the curriculum
+        shift = (
+            rng.uniform(0.0, s.get("advance", 0.0)) if s.get("advance", 0.0) > 0 else 0.0
+        )  # the curriculum
         ax = shift + rng.uniform(*s["attacker_x"], size=na)
         lanes = np.linspace(s["attacker_y"][0], s["attacker_y"][1], na + 1)
         perm = rng.permutation(na)
@@ -363,7 +373,9 @@ class Soccer(World):
         own_goal = ball[0] < -self.goal_x - r and in_mouth
         d_att = np.linalg.norm(poses[self.att, :2] - ball, axis=1)
         att_touch = bool(np.any(d_att <= self.touch_dist))
-        def_touch = bool(len(self.defs)) and bool(np.any(np.linalg.norm(poses[self.defs, :2] - ball, axis=1) <= self.touch_dist))
+        def_touch = bool(len(self.defs)) and bool(
+            np.any(np.linalg.norm(poses[self.defs, :2] - ball, axis=1) <= self.touch_dist)
+        )
         self.defender_touch = self.defender_touch + 1 if (def_touch and not att_touch) else 0
         lost = self.defender_touch >= s["possession_time"]
         self.still = self.still + 1 if (speed < s["stuck_speed"] and not att_touch) else 0
@@ -394,13 +406,19 @@ class Soccer(World):
         else:
             opps = np.zeros((self.n_agents, 7 * s["max_defenders"]))
         gw, gx = s["goal_width"] / 2, self.goal_x
-        goals = to_frame(me, np.array([[gx, 0.0], [gx, gw], [gx, -gw], [-gx, 0.0]])).reshape(self.n_agents, -1)
+        goals = to_frame(me, np.array([[gx, 0.0], [gx, gw], [gx, -gw], [-gx, 0.0]])).reshape(
+            self.n_agents, -1
+        )
         time = np.full((self.n_agents, 1), t / self.max_steps)
         obs = np.concatenate([ego, ball_obs, mates, opps, goals, time], axis=1)
         return (obs * self.alive()[:, None]).astype(np.float32)
 
     def metrics(self) -> dict:
-        return {"success": float(self.success), "outcome": OUTCOMES[self.outcome], "ball_touched": float(self.touched)}
+        return {
+            "success": float(self.success),
+            "outcome": OUTCOMES[self.outcome],
+            "ball_touched": float(self.touched),
+        }
 
     # --- drawing -------------------------------------------------------------------------------
     def draw(self, axes) -> None:
@@ -510,11 +528,15 @@ class Pursuit(World):
         prey_obs = np.concatenate([p_rel, p_dist, np.ones_like(p_dist)], axis=1) * vis
         if self.n_rows > 1:
             arrived_feat = self.arrived[: self.n_pred, None].astype(np.float64)
-            mates = self.slots(poses, vels, rows, np.arange(self.n_pred), self.n_rows - 1, p["vision_radius"], arrived_feat)
+            mates = self.slots(
+                poses, vels, rows, np.arange(self.n_pred), self.n_rows - 1, p["vision_radius"], arrived_feat
+            )
         else:
             mates = np.zeros((self.n_agents, 0))
         time = np.full((self.n_agents, 1), t / self.max_steps)
-        obs = np.concatenate([ego, walls, self.arrived[:, None].astype(np.float64), prey_obs, mates, time], axis=1)
+        obs = np.concatenate(
+            [ego, walls, self.arrived[:, None].astype(np.float64), prey_obs, mates, time], axis=1
+        )
         return (obs * self.alive()[:, None]).astype(np.float32)
 
     def metrics(self) -> dict:
@@ -525,10 +547,14 @@ class Pursuit(World):
         import matplotlib.patches as mpatches
 
         self.patches["capture"] = axes.add_patch(
-            mpatches.Circle(tuple(self.prey), self.p["capture_radius"], fill=False, edgecolor="#2ca02c", linestyle="--")
+            mpatches.Circle(
+                tuple(self.prey), self.p["capture_radius"], fill=False, edgecolor="#2ca02c", linestyle="--"
+            )
         )
         if not self.p["evade"]:
-            (self.patches["prey"],) = axes.plot([self.prey[0]], [self.prey[1]], marker="*", markersize=14, color="#2ca02c")
+            (self.patches["prey"],) = axes.plot(
+                [self.prey[0]], [self.prey[1]], marker="*", markersize=14, color="#2ca02c"
+            )
 
     def update_drawing(self) -> None:
         if "capture" in self.patches:

@@ -181,7 +181,9 @@ class Env(abc.ABC):
         if self.action_spec.kind == "continuous":
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(arr))[:, 0]
-                raise ValueError(f"{self.name}: action contains NaN or inf (agents {sorted(set(bad.tolist()))})")
+                raise ValueError(
+                    f"{self.name}: action contains NaN or inf (agents {sorted(set(bad.tolist()))})"
+                )
         else:
             n = self.action_spec.n_actions
             if np.any((arr < 0) | (arr >= n)):
@@ -201,7 +203,11 @@ def check_key(key, what: str = "reset") -> None:
         return
     if dtype is not None and dtype == jnp.uint32 and shape == (2,):
         return
-    got = f"{type(key).__name__} {repr(key)[:40]}" if dtype is None else f"an array of dtype {dtype} and shape {shape}"
+    got = (
+        f"{type(key).__name__} {repr(key)[:40]}"
+        if dtype is None
+        else f"an array of dtype {dtype} and shape {shape}"
+    )
     raise ValueError(f"{what} needs a PRNG key such as jax.random.key(0), got {got}")
 
 

@@ -473,4 +473,6 @@ class GridTrafficJunction(Env):
 
 def make_env(name: str, **overrides) -> GridTrafficJunction:
     """`grid-tj-easy`, `grid-tj-medium` or `grid-tj-hard`, with `TrafficJunctionConfig` fields overridden."""
-    return GridTrafficJunction(level_config(name, "grid-tj-", LEVELS, TrafficJunctionConfig, overrides), name=name)
+    return GridTrafficJunction(
+        level_config(name, "grid-tj-", LEVELS, TrafficJunctionConfig, overrides), name=name
+    )

@@ -89,7 +89,9 @@ def action_features(spec: ActionSpec, action: jax.Array) -> jax.Array:
     """[n, action_features_size]: one-hot per head (discrete) or action / max(|low|, |high|)."""
     n = action.shape[0]
     if spec.kind == "discrete":
-        return jax.nn.one_hot(action.reshape(n, spec.n_heads), spec.n_actions, dtype=jnp.float32).reshape(n, -1)
+        return jax.nn.one_hot(action.reshape(n, spec.n_heads), spec.n_actions, dtype=jnp.float32).reshape(
+            n, -1
+        )
     return action.astype(jnp.float32).reshape(n, spec.dim) / max(abs(spec.low), abs(spec.high))
 
 
@@ -151,7 +153,9 @@ class MetaEnv(Env):
             extra = jnp.zeros((self.n_agents, self.extra), jnp.float32)
         else:
             flags = jnp.broadcast_to(done.astype(jnp.float32), reward.shape)
-            extra = jnp.concatenate([action_features(self.action_spec, action), reward[:, None], flags[:, None]], -1)
+            extra = jnp.concatenate(
+                [action_features(self.action_spec, action), reward[:, None], flags[:, None]], -1
+            )
         return jnp.concatenate([inner.obs, extra * inner.alive.astype(jnp.float32)[:, None]], -1)
 
     def _wrap(self, inner: EnvState, obs, reward, terminated, t, key, episodes, sums, inner_end) -> EnvState:
@@ -201,7 +205,9 @@ class PaddedEnv(Env):
 
     def __init__(self, env: Env, n_agents: int):
         if n_agents < env.n_agents:
-            raise ValueError(f"PaddedEnv: cannot pad {env.name}'s {env.n_agents} agent rows to fewer ({n_agents})")
+            raise ValueError(
+                f"PaddedEnv: cannot pad {env.name}'s {env.n_agents} agent rows to fewer ({n_agents})"
+            )
         self.env, self.config = env, env.config
         self.name = env.name
         self.inner_name = env.name
@@ -216,7 +222,9 @@ class PaddedEnv(Env):
         return jnp.pad(x, [(0, self.n_agents - self.n_real)] + [(0, 0)] * (x.ndim - 1))
 
     def _padded(self, inner: EnvState) -> EnvState:
-        return inner.replace(obs=self._pad(inner.obs), alive=self._pad(inner.alive), reward=self._pad(inner.reward))
+        return inner.replace(
+            obs=self._pad(inner.obs), alive=self._pad(inner.alive), reward=self._pad(inner.reward)
+        )
 
     def inner_state(self, state: EnvState) -> EnvState:
         """The wrapped task's state (its own rows)."""

@@ -99,7 +99,9 @@ class PursuitConfig(RobotTaskConfig):
         if not 1 <= self.n_predators <= 16:
             raise ValueError(f"n_predators must be in [1, 16], got {self.n_predators}")
         if self.n_rows < self.n_predators:
-            raise ValueError(f"max_predators ({self.max_predators}) must be >= n_predators ({self.n_predators})")
+            raise ValueError(
+                f"max_predators ({self.max_predators}) must be >= n_predators ({self.n_predators})"
+            )
         if self.vision_radius <= 0 or self.radius() <= 0:
             raise ValueError("vision_radius and capture_radius must be positive")
         if not 0 < self.prey_speed <= 1:
@@ -161,7 +163,9 @@ class Pursuit(RobotTask):
         cy = y0 + (jnp.arange(ny) + 0.5) * (y1 - y0) / ny
         centres = jnp.stack(jnp.meshgrid(cx, cy, indexing="ij"), -1).reshape(-1, 2)
         cells = jax.random.permutation(k1, centres.shape[0])[: c.n_predators + 1]
-        pts = centres[cells] + jax.random.uniform(k2, (c.n_predators + 1, 2), minval=-SPAWN_JITTER, maxval=SPAWN_JITTER)
+        pts = centres[cells] + jax.random.uniform(
+            k2, (c.n_predators + 1, 2), minval=-SPAWN_JITTER, maxval=SPAWN_JITTER
+        )
         yaw = jax.random.uniform(k3, (c.n_predators + 1,), minval=-jnp.pi, maxval=jnp.pi)
         prey = pts[-1]
         poses = jnp.concatenate([pts, yaw[:, None]], axis=1)
@@ -238,7 +242,9 @@ class Pursuit(RobotTask):
 
     def update_metrics(self, m, before, after, terminated, truncated, success):
         # Decision step of the first arrival (0 while nobody has arrived).
-        first = jnp.where(jnp.any(after.arrived) & (m["first_arrival"] == 0), m["steps_taken"], m["first_arrival"])
+        first = jnp.where(
+            jnp.any(after.arrived) & (m["first_arrival"] == 0), m["steps_taken"], m["first_arrival"]
+        )
         return {
             "n_arrived": jnp.sum(after.arrived).astype(jnp.float32),
             "captured": after.captured.astype(jnp.float32),
@@ -262,11 +268,24 @@ class Pursuit(RobotTask):
         prey_obs = jnp.concatenate([p_rel, p_dist, jnp.ones_like(p_dist)], axis=1) * vis
         pred_idx = jnp.arange(self.n_predators, dtype=jnp.int32)
         arrived_feat = rule.arrived[: self.n_predators, None].astype(jnp.float32)
-        mates = robot_task.others_slots(
-            poses, vels, rows, pred_idx, jnp.ones(self.n_predators, bool), c.n_rows - 1, c.vision_radius, extra=arrived_feat
-        ) if c.n_rows > 1 else jnp.zeros((self.n_agents, 0))
+        mates = (
+            robot_task.others_slots(
+                poses,
+                vels,
+                rows,
+                pred_idx,
+                jnp.ones(self.n_predators, bool),
+                c.n_rows - 1,
+                c.vision_radius,
+                extra=arrived_feat,
+            )
+            if c.n_rows > 1
+            else jnp.zeros((self.n_agents, 0))
+        )
         time = jnp.full((self.n_agents, 1), t / self.max_steps, jnp.float32)
-        obs = jnp.concatenate([ego, walls, rule.arrived[:, None].astype(jnp.float32), prey_obs, mates, time], axis=1)
+        obs = jnp.concatenate(
+            [ego, walls, rule.arrived[:, None].astype(jnp.float32), prey_obs, mates, time], axis=1
+        )
         return obs * alive[:, None]
 
     def prey_position(self, state) -> jax.Array:
@@ -275,7 +294,10 @@ class Pursuit(RobotTask):
 
     def render_overlays(self, state) -> dict[str, jax.Array]:
         """The prey [2] and the predators' vision radius [] (m), drawn by the video."""
-        return {"prey": self.prey_position(state), "vision_radius": jnp.asarray(self.config.vision_radius, jnp.float32)}
+        return {
+            "prey": self.prey_position(state),
+            "vision_radius": jnp.asarray(self.config.vision_radius, jnp.float32),
+        }
 
     # --- the scripted search heuristic, the sanity baseline -----------------------------------
     def scripted_action(self, state) -> jax.Array:

@@ -52,7 +52,9 @@ def _team_name(name: str, family: str, sizes: dict, overrides: dict) -> str:
 
 
 def _soccer(n_att: int, n_def: int, name: str, overrides: dict) -> Env:
-    name = _team_name(name, "soccer-{n_attackers}v{n_defenders}", {"n_attackers": n_att, "n_defenders": n_def}, overrides)
+    name = _team_name(
+        name, "soccer-{n_attackers}v{n_defenders}", {"n_attackers": n_att, "n_defenders": n_def}, overrides
+    )
     n_att = overrides.pop("n_attackers", n_att)
     n_def = overrides.pop("n_defenders", n_def)
     if not (1 <= n_att <= MAX_SOCCER[0] and 0 <= n_def <= MAX_SOCCER[1]):

@@ -112,7 +112,9 @@ class RobotTaskConfig:
 class RobotTask(Env, abc.ABC):
     """An `Env` over an MJX robot scene. See the module docstring for the control loop."""
 
-    def __init__(self, name: str, cfg: RobotTaskConfig, scene_cfg: scene_lib.SceneConfig, agent_robot: np.ndarray):
+    def __init__(
+        self, name: str, cfg: RobotTaskConfig, scene_cfg: scene_lib.SceneConfig, agent_robot: np.ndarray
+    ):
         self.name = name
         self.config = cfg
         self.scene = scene_lib.build(scene_cfg)
@@ -218,7 +220,9 @@ class RobotTask(Env, abc.ABC):
             task = jax.tree.map(lambda a, b: jnp.where(keep, a, b), task, new_task)
             live = ~keep
             learner_viol = {k2: jnp.any(v & self._is_learner_robot) for k2, v in checks.items()}
-            learner_viol["any"] = learner_viol["boundary"] | learner_viol["collision"] | learner_viol["wheel_limit"]
+            learner_viol["any"] = (
+                learner_viol["boundary"] | learner_viol["collision"] | learner_viol["wheel_limit"]
+            )
             feas_steps = {k2: feas_steps[k2] + live * learner_viol[k2] for k2 in feas_steps}
             feas_count = {k2: feas_count[k2] + live * counts[k2] for k2 in feas_count}
             success = jnp.where(keep, success, succ_now)
@@ -255,7 +259,9 @@ class RobotTask(Env, abc.ABC):
         )
         return new, qpos_trace
 
-    def _base_metrics(self, state, reward, live, bad, feas_steps, feas_count, success) -> dict[str, jax.Array]:
+    def _base_metrics(
+        self, state, reward, live, bad, feas_steps, feas_count, success
+    ) -> dict[str, jax.Array]:
         """The metrics every robot task keeps, after one decision step: reward [n_agents], live
         [decision_every] control steps run, bad [n_agents] invalid actions, success [] at the end."""
         m = dict(state.metrics)
@@ -334,7 +340,9 @@ class RobotTask(Env, abc.ABC):
     def observe(self, ps: PhysicsState, task: RobotTaskState, alive: jax.Array, t: jax.Array) -> jax.Array:
         """[n_agents, obs_size]; t is the decision step count of the episode."""
 
-    def update_metrics(self, m, rule_before, rule_after, terminated, truncated, success) -> dict[str, jax.Array]:
+    def update_metrics(
+        self, m, rule_before, rule_after, terminated, truncated, success
+    ) -> dict[str, jax.Array]:
         return {}
 
 
@@ -356,7 +364,9 @@ def rotate_to_frame(poses: jax.Array, vectors: jax.Array) -> jax.Array:
     """Rotate world vectors [n, m, 2] (or [m, 2]) into each robot's frame -> [n, m, 2]."""
     vectors = jnp.broadcast_to(vectors, (poses.shape[0], *vectors.shape[-2:]))
     c, s = jnp.cos(poses[:, 2])[:, None], jnp.sin(poses[:, 2])[:, None]
-    return jnp.stack([c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
+    return jnp.stack(
+        [c * vectors[..., 0] + s * vectors[..., 1], -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1
+    )
 
 
 def ego_state(poses: jax.Array, vels: jax.Array, last_wheels: jax.Array) -> jax.Array:
@@ -408,7 +418,12 @@ def others_slots(
     valid = other_present[None, :] & (other_idx[None, :] != self_idx[:, None]) & (self_idx[:, None] >= 0)
     if vision_radius is not None:
         valid = valid & (dist <= vision_radius)
-    feats = [rel_pos, jnp.cos(rel_head)[..., None], jnp.sin(rel_head)[..., None], rel_vel / robot.MAX_LINEAR_SPEED]
+    feats = [
+        rel_pos,
+        jnp.cos(rel_head)[..., None],
+        jnp.sin(rel_head)[..., None],
+        rel_vel / robot.MAX_LINEAR_SPEED,
+    ]
     if extra is not None:
         feats.append(jnp.broadcast_to(extra[None], (n_obs, *extra.shape)))
     feats.append(jnp.ones_like(dist)[..., None])

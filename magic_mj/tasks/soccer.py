@@ -47,7 +47,14 @@ from magic_mj.tasks import robot_task
 from magic_mj.tasks.robot_task import RobotTask, RobotTaskConfig
 
 OUTCOMES = ("none", "goal", "possession_lost", "stuck", "own_goal")
-SHAPING_TERMS = ("ball_progress", "ball_proximity", "possession", "collision_penalty", "boundary_penalty", "progress_refund")
+SHAPING_TERMS = (
+    "ball_progress",
+    "ball_proximity",
+    "possession",
+    "collision_penalty",
+    "boundary_penalty",
+    "progress_refund",
+)
 """Optional named shaping rewards (off by default, each logged as `reward/<name>`):
 ball_progress: metres the ball moved towards the target goal this decision;
 ball_proximity: metres the nearest attacker closed on the ball this decision;
@@ -114,13 +121,19 @@ class SoccerConfig(RobotTaskConfig):
 
     def validate(self) -> None:
         if not 1 <= self.n_attackers <= self.max_attackers:
-            raise ValueError(f"n_attackers must be in [1, max_attackers={self.max_attackers}], got {self.n_attackers}")
+            raise ValueError(
+                f"n_attackers must be in [1, max_attackers={self.max_attackers}], got {self.n_attackers}"
+            )
         if not 0 <= self.n_defenders <= self.max_defenders:
-            raise ValueError(f"n_defenders must be in [0, max_defenders={self.max_defenders}], got {self.n_defenders}")
+            raise ValueError(
+                f"n_defenders must be in [0, max_defenders={self.max_defenders}], got {self.n_defenders}"
+            )
         if self.n_attackers + self.n_defenders > 20:
             raise ValueError("the real Robotarium runs at most 20 robots")
         if not 0 < self.defender_speed <= 1:
-            raise ValueError(f"defender_speed is a fraction of top speed in (0, 1], got {self.defender_speed}")
+            raise ValueError(
+                f"defender_speed is a fraction of top speed in (0, 1], got {self.defender_speed}"
+            )
         if self.defender_delay < 0 or self.possession_time < 1 or self.stuck_time < 1:
             raise ValueError("defender_delay must be >= 0, possession_time and stuck_time >= 1")
         for name, _ in self.shaping:
@@ -183,7 +196,14 @@ class Soccer(RobotTask):
         super().__init__(name or f"soccer-{cfg.n_attackers}v{cfg.n_defenders}", cfg, scene_cfg, rows)
 
     def extra_metrics(self):
-        return ("possession_lost", "stuck", "own_goal", "timeout", "ball_touched", *(f"reward/{n}" for n, _ in self.cfg.shaping))
+        return (
+            "possession_lost",
+            "stuck",
+            "own_goal",
+            "timeout",
+            "ball_touched",
+            *(f"reward/{n}" for n, _ in self.cfg.shaping),
+        )
 
     # --- world --------------------------------------------------------------------------------
     def sample_world(self, key):
@@ -220,7 +240,9 @@ class Soccer(RobotTask):
         poses = [att]
         if nd:
             keeper = jnp.array([[self._goal_x - 0.1, 0.0, jnp.pi / 2]])
-            keeper = keeper.at[0, 1].set(jax.random.uniform(kd1, (), minval=c.keeper_y[0], maxval=c.keeper_y[1]))
+            keeper = keeper.at[0, 1].set(
+                jax.random.uniform(kd1, (), minval=c.keeper_y[0], maxval=c.keeper_y[1])
+            )
             poses.append(keeper)
         if nd > 1:
             nf = nd - 1
@@ -338,9 +360,13 @@ class Soccer(RobotTask):
             "ball_progress": after.ball_hist[0, 0] - before.ball_hist[0, 0],
             "ball_proximity": before.nearest_dist - after.nearest_dist,
             "possession": after.attacker_touch.astype(jnp.float32),
-            "collision_penalty": -(after.collision_steps - before.collision_steps).astype(jnp.float32) / self.decision_every,
-            "boundary_penalty": -(after.boundary_steps - before.boundary_steps).astype(jnp.float32) / self.decision_every,
-            "progress_refund": -jnp.where(ended_without_goal, after.ball_hist[0, 0] - after.ball_start_x, 0.0),
+            "collision_penalty": -(after.collision_steps - before.collision_steps).astype(jnp.float32)
+            / self.decision_every,
+            "boundary_penalty": -(after.boundary_steps - before.boundary_steps).astype(jnp.float32)
+            / self.decision_every,
+            "progress_refund": -jnp.where(
+                ended_without_goal, after.ball_hist[0, 0] - after.ball_start_x, 0.0
+            ),
         }
         return {name: scale * terms[name] for name, scale in self.cfg.shaping}
 
@@ -376,8 +402,14 @@ class Soccer(RobotTask):
         b_rel = robot_task.to_frame(me, ball[None])[:, 0]
         b_vel = robot_task.rotate_to_frame(me, (ball_v[None] - my_v[:, :2])[:, None])[:, 0]
         b_dist = jnp.linalg.norm(b_rel, axis=1, keepdims=True)
-        b_vis = jnp.ones_like(b_dist) if c.vision_radius is None else (b_dist <= c.vision_radius).astype(jnp.float32)
-        ball_obs = jnp.concatenate([b_rel, b_vel / robot.MAX_LINEAR_SPEED, b_dist, jnp.ones_like(b_dist)], 1) * b_vis
+        b_vis = (
+            jnp.ones_like(b_dist)
+            if c.vision_radius is None
+            else (b_dist <= c.vision_radius).astype(jnp.float32)
+        )
+        ball_obs = (
+            jnp.concatenate([b_rel, b_vel / robot.MAX_LINEAR_SPEED, b_dist, jnp.ones_like(b_dist)], 1) * b_vis
+        )
         att_idx = jnp.asarray(self._att, jnp.int32)
         def_idx = jnp.asarray(self._def, jnp.int32)
         mates = robot_task.others_slots(
@@ -431,15 +463,23 @@ class Soccer(RobotTask):
         stage = ball - (contact + stage_gap) * d
         side = jnp.where(lat >= 0, 1.0, -1.0)
         around = ball - (contact + around_back) * d + side[:, None] * (contact + 0.07) * n
-        striker_target = jnp.where((behind & in_cone)[:, None], push, jnp.where(behind[:, None], stage[None], around))
+        striker_target = jnp.where(
+            (behind & in_cone)[:, None], push, jnp.where(behind[:, None], stage[None], around)
+        )
         na = self.n_attackers
         striker = jnp.argmin(jnp.linalg.norm(rel, axis=1) + strike_cost * ~behind)
         slot = (jnp.arange(na) - (jnp.arange(na) > striker)) % 3
-        support = jnp.stack([ball + jnp.array([-0.3, 0.4]), ball + jnp.array([-0.3, -0.4]), ball + jnp.array([-0.6, 0.0])])
+        support = jnp.stack(
+            [ball + jnp.array([-0.3, 0.4]), ball + jnp.array([-0.3, -0.4]), ball + jnp.array([-0.6, 0.0])]
+        )
         x0, _, y0, y1 = robot.ARENA_BOUNDS
-        support_t = jnp.clip(support[slot], jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.15, y1 - 0.1]))
+        support_t = jnp.clip(
+            support[slot], jnp.array([x0 + 0.1, y0 + 0.1]), jnp.array([self._goal_x - 0.15, y1 - 0.1])
+        )
         is_striker = (jnp.arange(na) == striker)[:, None]
-        wheels = jnp.where(is_striker, controllers.drive_through(att, striker_target), controllers.goto(att, support_t, 1.0))
+        wheels = jnp.where(
+            is_striker, controllers.drive_through(att, striker_target), controllers.goto(att, support_t, 1.0)
+        )
         full = jnp.zeros((self.n_agents, 2)).at[:na].set(wheels)
         return wheels_to_action(self.cfg.action, full)
 

@@ -196,7 +196,9 @@ def make_env(name: str, **kwargs) -> Env:
         unknown = [k for k in kwargs if str(k).replace("-", "_") not in valid]
         if unknown:
             note = " (tol is toy-continuous's)" if "tol" in unknown else ""
-            raise config_lib.ConfigError(f"toy-comm: unknown key {unknown[0]!r}{note}; valid keys: {', '.join(valid)}")
+            raise config_lib.ConfigError(
+                f"toy-comm: unknown key {unknown[0]!r}{note}; valid keys: {', '.join(valid)}"
+            )
     cfg = config_lib.build(ToyConfig, kwargs, where=name)
     if name == "toy-comm":
         env = ToyComm(cfg.n_agents, cfg.min_agents, cfg.max_steps)

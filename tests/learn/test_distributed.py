@@ -49,7 +49,11 @@ SCRIPT = textwrap.dedent(
 
 
 def four_devices(learners):
-    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ,
+        XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4",
+        JAX_PLATFORMS="cpu",
+    )
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     head = f"from magic_mj.platform import pin_single_core_on_cpu_hosts as p; p()\nLEARNERS = {learners!r}\n"
     proc = subprocess.run([sys.executable, "-c", head + SCRIPT], env=env, cwd=root, capture_output=True, text=True,

@@ -70,7 +70,9 @@ def _pad_agents(traj, width, key):
 
     time_major = ("obs", "action", "comm_action", "reward", "value", "log_prob", "trunc_value", "agent_end")
     changes = {f: pad(getattr(traj, f), 2) for f in time_major if hasattr(traj, f)}
-    changes.update({f: pad(getattr(traj, f), 2, dead=True) for f in ("alive", "next_alive") if hasattr(traj, f)})
+    changes.update(
+        {f: pad(getattr(traj, f), 2, dead=True) for f in ("alive", "next_alive") if hasattr(traj, f)}
+    )
     changes["init_carry"] = jax.tree.map(lambda x: pad(x, 1), traj.init_carry)
     changes["last_value"] = pad(traj.last_value, 1)
     return dataclasses.replace(traj, **changes)
@@ -79,11 +81,18 @@ def _pad_agents(traj, width, key):
 PADDING_CASES = [  # (method, config, padding rows leave the real agents' outputs unchanged)
     # MAGIC in the default suite; the others (another ~12 s compile each) in the slow one.
     pytest.param("tarmac", policies.TarMACConfig(hid_size=8), True, marks=pytest.mark.slow),
-    ("magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2, first_gat_normalize=True,
-                          second_gat_normalize=True), True),  # fmt: skip
+    (
+        "magic",
+        policies.tj(
+            hid_size=8, gat_hid_size=8, gat_num_heads=2, first_gat_normalize=True, second_gat_normalize=True
+        ),
+        True,
+    ),  # fmt: skip
     # The reference's masking without renormalisation: each padding row adds exp(0) to a real
     # agent's attention denominator, so padding is not neutral (one_batch refuses to pad it).
-    pytest.param("magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2), False, marks=pytest.mark.slow),
+    pytest.param(
+        "magic", policies.tj(hid_size=8, gat_hid_size=8, gat_num_heads=2), False, marks=pytest.mark.slow
+    ),
 ]
 
 
@@ -119,7 +128,9 @@ def test_one_batch_reinforce_is_the_update_of_the_union_batch(toy_set):
     sgd = optax.sgd(1.0)
     learn = mt.union_learner(config, env.action_spec, policy, sgd)
     new, _, metrics = jax.jit(learn)(params, sgd.init(params), trajs, jax.random.key(0))
-    loss, g = jax.value_and_grad(lambda p: reinforce_loss(p, policy, env.action_spec, mt.concat_envs(trajs))[0])(params)
+    loss, g = jax.value_and_grad(
+        lambda p: reinforce_loss(p, policy, env.action_spec, mt.concat_envs(trajs))[0]
+    )(params)
     np.testing.assert_allclose(float(metrics["loss"]), float(loss), rtol=1e-5)
     for a, b, p in zip(jax.tree.leaves(new), jax.tree.leaves(g), jax.tree.leaves(params), strict=True):
         np.testing.assert_allclose(np.asarray(p - a), np.asarray(b), rtol=1e-4, atol=1e-6)  # sgd(1): p - grad
@@ -158,7 +169,9 @@ def test_other_bad_sets(toy_set):
     ppo = TrainConfig.for_learner("ppo")
     with pytest.raises(ValueError, match="smaller than the team"):
         mt.make_multitask_train(ppo, envs, policy, LABELS, batching="one_batch", pad_agents=3)
-    magic = policies.make_policy("magic", policies.pp_medium(hid_size=8), obs_size=3, action_spec=envs[0].action_spec)
+    magic = policies.make_policy(
+        "magic", policies.pp_medium(hid_size=8), obs_size=3, action_spec=envs[0].action_spec
+    )
     with pytest.raises(ValueError, match="padding rows change"):  # its GAT encoder does not renormalise
         mt.make_multitask_train(ppo, envs, magic, LABELS, batching="one_batch")
     with pytest.raises(ValueError, match="unique"):
@@ -185,6 +198,7 @@ def test_recipes_load_and_the_grid_sets_build():
 
 # --- the command line: train on 4/5/6 agents, act on 3 and 8 --------------------------------------
 
+
 def _task(table: str, n: int) -> str:
     return f'[[{table}]]\ntask = "grid-pp-easy"\nlabel = "n{n}"\noverrides = {{ n_predators = {n}, max_steps = 5 }}\n'
 
@@ -192,7 +206,8 @@ def _task(table: str, n: int) -> str:
 # A 5x5 grid (vision 0) keeps the compile small; MAGIC with complete graphs and tiny layers.
 TINY = (
     'method = "magic"\npolicy_preset = "tj"\npolicy_overrides = { hid_size = 8, gat_hid_size = 8, gat_num_heads = 1 }\n'
-    + "".join(_task("tasks", n) for n in (4, 5, 6)) + _task("unseen", 3)
+    + "".join(_task("tasks", n) for n in (4, 5, 6))
+    + _task("unseen", 3)
     + "[train]\nnum_envs = 2\nrollout_len = 5\ntotal_steps = 30\nupdates_per_chunk = 1\ncheckpoint_every = 1\n"
 )
 
@@ -211,7 +226,10 @@ def test_train_multitask_logs_every_task(mt_run):
     assert report["rounds"] == 1 and report["env_steps"] == 30
     summary = json.loads((run / "summary.json").read_text())
     for lb in ("n4", "n5", "n6"):
-        assert summary["final"][f"{lb}/steps_taken"] is not None and 1 <= summary["final"][f"{lb}/steps_taken"] <= 5
+        assert (
+            summary["final"][f"{lb}/steps_taken"] is not None
+            and 1 <= summary["final"][f"{lb}/steps_taken"] <= 5
+        )
     assert (run / "learning_curves.png").stat().st_size > 1000
     assert mt.load_multitask_recipe(run / "multitask.json").labels == ("n4", "n5", "n6")
 
@@ -260,7 +278,9 @@ def test_fine_tuning_starts_from_the_multitask_parameters(mt_run):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     other = dataclasses.replace(recipe, policy_overrides=(("hid_size", 16),))
     with pytest.raises(ValueError, match="do not fit"):
-        mt.load_init_params(run, jax.eval_shape(lambda k: mt.build_policy(other, env).init(k, 3), jax.random.key(0)))
+        mt.load_init_params(
+            run, jax.eval_shape(lambda k: mt.build_policy(other, env).init(k, 3), jax.random.key(0))
+        )
 
 
 @pytest.mark.parametrize("n", [3, 8])
@@ -277,7 +297,9 @@ def test_committed_mt_magic_parameters_load_into_the_fine_tuning_recipes(n):
 
 def test_command_line_bad_input_is_one_line(tmp_path, capsys):
     (tmp_path / "empty.toml").write_text('method = "magic"\n')
-    rc, _, err = main_in_process(capsys, "train-multitask", "--config", tmp_path / "empty.toml", "--out", tmp_path / "o")
+    rc, _, err = main_in_process(
+        capsys, "train-multitask", "--config", tmp_path / "empty.toml", "--out", tmp_path / "o"
+    )
     assert rc == 2 and "task set is empty" in err and len(err.strip().splitlines()) == 1, err
     rc, _, err = main_in_process(capsys, "zeroshot", "--run", tmp_path)
     assert rc == 2 and "not a multi-task run" in err and len(err.strip().splitlines()) == 1, err

@@ -197,7 +197,9 @@ def test_lr_sweep_trains_each_factor_side_by_side_from_the_same_draws(tmp_path):
     out = tmp_path / "run"
     from magic_mj import cli as cli_lib
 
-    rc = cli_lib.main(["train", "--config", str(recipe), "--out", str(out), "--no-progress", "--lr-scales", "1,0.001"])
+    rc = cli_lib.main(
+        ["train", "--config", str(recipe), "--out", str(out), "--no-progress", "--lr-scales", "1,0.001"]
+    )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pipeline"]["lr_scales"] == [1.0, 0.001]
@@ -205,7 +207,9 @@ def test_lr_sweep_trains_each_factor_side_by_side_from_the_same_draws(tmp_path):
     rows = {x: fileio.read_metrics_csv(out / f"seed3-lr{x}" / "metrics.csv")[1] for x in ("1", "0.001")}
     assert rows["1"][0]["loss"] == pytest.approx(rows["0.001"][0]["loss"], rel=1e-5)
     fast, slow = (runs.load_run(out / f"seed3-lr{x}" / "best") for x in ("1", "0.001"))
-    assert fast.experiment.recipe.train.lr == pytest.approx(1e-2) and slow.experiment.recipe.train.lr == pytest.approx(1e-5)
+    assert fast.experiment.recipe.train.lr == pytest.approx(
+        1e-2
+    ) and slow.experiment.recipe.train.lr == pytest.approx(1e-5)
     import jax
 
     from magic_mj.learn import train as train_lib

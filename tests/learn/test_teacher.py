@@ -26,7 +26,13 @@ def _run(coef, updates, teacher_steps=0):
     env = ZeroTeacherToy(n_agents=3, max_steps=3)
     policy = ToyPolicy(env.obs_size, env.action_spec, hidden=8)
     cfg = TrainConfig.for_learner(
-        "ppo", num_envs=8, rollout_len=6, lr=1e-2, teacher_coef=coef, teacher_steps=teacher_steps, entropy_coef=0.0
+        "ppo",
+        num_envs=8,
+        rollout_len=6,
+        lr=1e-2,
+        teacher_coef=coef,
+        teacher_steps=teacher_steps,
+        entropy_coef=0.0,
     )
     fns = make_train(cfg, env, policy)
     state = jax.jit(fns.init)(jax.random.key(0))
@@ -53,7 +59,10 @@ def test_rollout_records_the_teachers_action_at_each_visited_state():
     assert bool(took_zero.any())
     assert jnp.allclose(jnp.where(took_zero, out.teacher_log_prob - out.log_prob, 0.0), 0.0, atol=1e-6)
     _, plain = R.rollout(env, policy, params, rs, jax.random.key(2), 5)
-    assert plain.teacher_action is None and R.replay(policy, env.action_spec, params, plain, detach_gap=10).teacher_log_prob is None
+    assert (
+        plain.teacher_action is None
+        and R.replay(policy, env.action_spec, params, plain, detach_gap=10).teacher_log_prob is None
+    )
 
 
 def test_teacher_term_pulls_the_policy_to_the_teacher_and_its_weight_decays_linearly():

@@ -61,7 +61,9 @@ def test_jax_filter_equals_the_numpy_one():
     filt = jax.jit(safety.wheel_filter("cbf"))
     for _ in range(10):
         poses, dxu = _clustered(rng, 5)
-        wheels = np.stack([(2 * dxu[:, 0] - 0.105 * dxu[:, 1]) / 0.032, (2 * dxu[:, 0] + 0.105 * dxu[:, 1]) / 0.032], 1)
+        wheels = np.stack(
+            [(2 * dxu[:, 0] - 0.105 * dxu[:, 1]) / 0.032, (2 * dxu[:, 0] + 0.105 * dxu[:, 1]) / 0.032], 1
+        )
         want = np.clip(barrier.filter_wheels(*NP, barrier.BarrierConfig(), poses, wheels), -12.5, 12.5)
         got = np.asarray(filt(jnp.asarray(poses, jnp.float32), jnp.asarray(wheels, jnp.float32)))
         np.testing.assert_allclose(got, want, atol=2e-3)
@@ -105,7 +107,11 @@ def test_scripted_robots_yield_to_given_commands():
     assert _drive(head_on, still, 90, use_filter=False)[0] < 0.05
     assert _drive(head_on, still, 90, use_filter=True, fixed=fixed)[0] > 0.11  # the scripted one backs off
     apply = jax.jit(safety.wheel_filter("cbf-scripted", learners=fixed))
-    out = np.asarray(apply(jnp.asarray([[-0.08, 0.0, 0.0], [0.08, 0.0, np.pi]], jnp.float32), jnp.asarray(still, jnp.float32)))
+    out = np.asarray(
+        apply(
+            jnp.asarray([[-0.08, 0.0, 0.0], [0.08, 0.0, np.pi]], jnp.float32), jnp.asarray(still, jnp.float32)
+        )
+    )
     np.testing.assert_array_equal(out[0], still[0])
     assert out[1].mean() < -1.0  # robot 1 reverses away from robot 0
     with pytest.raises(ValueError, match="needs the learners"):
@@ -146,4 +152,6 @@ def test_robot_task_with_cbf_keeps_two_robots_from_colliding():
         p = np.asarray(env.robot_poses(state))
         gaps.append(np.linalg.norm(p[0, :2] - p[1, :2]))
     assert float(state.metrics["feas/collision_count"]) == 0
-    assert min(gaps) > 0.11 and np.asarray(env.robot_poses(state))[0, 0] > -0.3 + 0.05  # it moved, then held off
+    assert (
+        min(gaps) > 0.11 and np.asarray(env.robot_poses(state))[0, 0] > -0.3 + 0.05
+    )  # it moved, then held off

@@ -33,7 +33,9 @@ def test_magic_mj_counts_equal_the_simulators_on_the_exported_trajectory(episode
     assert counts["magic_mj"] == counts["robotarium"]
     live = {short: episode["errors"][key] for key, short, _ in check.KEYS}
     assert counts["robotarium"] == live  # the replay is what the simulator counted live
-    assert (counts["clean_iterations"] == episode["iterations"]) == (live["collision"] == 0 == live["boundary"])
+    assert (counts["clean_iterations"] == episode["iterations"]) == (
+        live["collision"] == 0 == live["boundary"]
+    )
 
 
 def test_magic_mj_counts_equal_the_simulators_when_every_check_fires(rps_v2):
@@ -79,7 +81,9 @@ def test_robotarium_check_compares_from_the_same_starts(exported, rps_v2, monkey
     def short(**kw):
         return run_episode(**{**kw, "initialize": False, "max_iterations": 60})
 
-    monkeypatch.setattr(check, "load_experiment", lambda path: type("M", (), {"run_episode": staticmethod(short)}))
+    monkeypatch.setattr(
+        check, "load_experiment", lambda path: type("M", (), {"run_episode": staticmethod(short)})
+    )
     out = check.robotarium_check(exported, 2, own_draws=False)
     rows = out["rows"]
     assert out["episodes"] == 2 == out["started"] and out["task"] == "soccer-3v2" and out["barrier"]

@@ -47,7 +47,9 @@ def test_export_of_the_demo_policy_writes_the_experiment(exported):
     assert config["task"]["name"] == "soccer-3v2" and config["policy"]["method"] == "magic"
     assert config["task"]["n_robots"] == 5 and len(config["action"]["table"]) == 9
     assert config["task"]["ball"]["walls"]  # the ball's walls came from the MuJoCo scene
-    assert config["run"]["barrier"]["enabled"] and config["run"]["barrier"]["trained_with"]  # the recipe's safety_filter=cbf
+    assert (
+        config["run"]["barrier"]["enabled"] and config["run"]["barrier"]["trained_with"]
+    )  # the recipe's safety_filter=cbf
     assert config["task"]["soccer"]["start_spacing"] == export.EXPORT_START_SPACING
     flat = np.load(exported / "weights.npy")
     layout = {name: (tuple(shape), start) for name, shape, start in config["weights"]}
@@ -55,14 +57,21 @@ def test_export_of_the_demo_policy_writes_the_experiment(exported):
     shape, start = layout["obs_encoder/kernel"]
     assert shape == (66, 128) and "lstm_cell/kernel_ih" in layout
     params = runs.load_run(runs.pretrained_dir("soccer-3v2-magic-cbf")).params
-    assert np.array_equal(flat[start : start + 66 * 128].reshape(shape), np.asarray(params["obs_encoder"]["kernel"]))
-    assert pathlib.Path(config["source"]["run"]).resolve() == runs.pretrained_dir("soccer-3v2-magic-cbf").resolve()
+    assert np.array_equal(
+        flat[start : start + 66 * 128].reshape(shape), np.asarray(params["obs_encoder"]["kernel"])
+    )
+    assert (
+        pathlib.Path(config["source"]["run"]).resolve()
+        == runs.pretrained_dir("soccer-3v2-magic-cbf").resolve()
+    )
 
 
 def test_export_barrier_follows_the_training_unless_told(tmp_path):
     plain = export.export_robotarium(runs.pretrained_dir(), tmp_path / "plain")  # trained without the barrier
     assert not export.load_config(plain)["run"]["barrier"]["enabled"]
-    forced = export.export_robotarium(runs.pretrained_dir(), tmp_path / "forced", barrier=True, start_spacing=0.0)
+    forced = export.export_robotarium(
+        runs.pretrained_dir(), tmp_path / "forced", barrier=True, start_spacing=0.0
+    )
     config = export.load_config(forced)
     assert config["run"]["barrier"]["enabled"] and not config["run"]["barrier"]["trained_with"]
     assert config["task"]["soccer"]["start_spacing"] == 0.0
@@ -107,7 +116,14 @@ def test_exported_main_runs_unmodified_in_the_v2_simulator(exported, rps_v2, tmp
     if rps_v2 is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(rps_v2), env.get("PYTHONPATH", "")])
     args = ["--seed", str(TEST_SEED), "--max-iterations", "150", "--fast"]
-    proc = subprocess.run([sys.executable, "-c", BLOCKER, *args], cwd=folder, capture_output=True, text=True, timeout=300, env=env)
+    proc = subprocess.run(
+        [sys.executable, "-c", BLOCKER, *args],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "At initial conditions... Starting Experiment" in proc.stdout
     assert "script will run on the Robotarium!" in proc.stdout, proc.stdout[-2000:]  # V2 debug()'s verdict
@@ -115,7 +131,11 @@ def test_exported_main_runs_unmodified_in_the_v2_simulator(exported, rps_v2, tmp
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["iterations"] >= 3 and result["decisions"] >= 1 and result["init_iterations"] > 0
     assert result["outcome"] in ("goal", "possession_lost", "stuck", "own_goal", "none")
-    assert result["errors"] == {"robots_outside_boundaries": 0, "robots_too_close": 0, "exceeded_actuator_limits": 0}
+    assert result["errors"] == {
+        "robots_outside_boundaries": 0,
+        "robots_too_close": 0,
+        "exceeded_actuator_limits": 0,
+    }
     # The ball starts in front of attacker 0 where the initialization left it, not where it was sent.
     start, intended = np.array(result["start"]), np.array(result["intended_start"])
     task = export.load_config(exported)["task"]
@@ -177,11 +197,13 @@ def test_nothing_names_the_v1_api():
     assert "call_at_scripts_end" not in text and "r.debug()" in text
     for key in ("robots_outside_boundaries", "robots_too_close", "exceeded_actuator_limits"):
         assert f'"{key}"' in text
-    for key in ('"collision"', '"actuator"', "errors.get(\"boundary\""):  # V1's keys
+    for key in ('"collision"', '"actuator"', 'errors.get("boundary"'):  # V1's keys
         assert key not in text
 
 
-@pytest.mark.parametrize("cmd, flag", [("export-robotarium", "--barrier"), ("robotarium-check", "--episodes")])
+@pytest.mark.parametrize(
+    "cmd, flag", [("export-robotarium", "--barrier"), ("robotarium-check", "--episodes")]
+)
 def test_robotarium_commands_have_help(cmd, flag, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main([cmd, "--help"])

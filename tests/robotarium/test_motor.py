@@ -60,7 +60,9 @@ def _replay(send):
 
 
 def _modelled(state, wheels):
-    state, uni = world.motor_step(state, wheels, _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT)
+    state, uni = world.motor_step(
+        state, wheels, _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT
+    )
     return state, uni[0]
 
 
@@ -72,7 +74,9 @@ def _clipped_command(state, wheels):  # what the export sent before the motor mo
 def test_motor_step_speeds_are_mjx_speeds():
     state = np.zeros((1, 2))
     for row in MJX_TRACE:
-        state, _ = world.motor_step(state, np.array([row[:2]]), _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT)
+        state, _ = world.motor_step(
+            state, np.array([row[:2]]), _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT
+        )
         np.testing.assert_allclose(state[0], row[5:7], atol=2e-4)
 
 
@@ -87,7 +91,9 @@ def test_motor_step_is_batched_and_settles_on_the_commanded_motion():
     table = np.array([[12.5, 12.5], [-12.5, 12.5], [6.25, 12.5], [-7.5, -7.5], [0.0, 0.0]])
     state = np.zeros((5, 2))
     for _ in range(30):  # 1 s
-        state, uni = world.motor_step(state, table, _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT)
+        state, uni = world.motor_step(
+            state, table, _motor(), robot.WHEEL_RADIUS, robot.AXLE_LENGTH, robot.CONTROL_DT
+        )
     assert state.shape == uni.shape == (5, 2)
     v, w = robot.diff_to_uni(table[:, 0], table[:, 1])
     np.testing.assert_allclose(state, np.stack([v, w], 1), atol=1e-6)

@@ -47,9 +47,16 @@ def _compare(monkeypatch, policy, params, n_agents, steps=2, deterministic=False
         start = len(draws)
         out, carry = policy.apply(params, obs, alive, carry, jax.random.key(t), deterministic=deterministic)
         used = iter(draws[start:])
-        nout, ncarry = nump.forward(obs, alive, ncarry, deterministic=deterministic, gumbel=lambda shape, used=used: next(used))
+        nout, ncarry = nump.forward(
+            obs, alive, ncarry, deterministic=deterministic, gumbel=lambda shape, used=used: next(used)
+        )
         pairs = [(out.dist[k], nout["dist"][k]) for k in out.dist]
-        pairs += [(out.value, nout["value"]), (out.graphs, nout["graphs"]), (carry["h"], ncarry["h"]), (carry["c"], ncarry["c"])]
+        pairs += [
+            (out.value, nout["value"]),
+            (out.graphs, nout["graphs"]),
+            (carry["h"], ncarry["h"]),
+            (carry["c"], ncarry["c"]),
+        ]
         worst = max([worst] + [float(np.max(np.abs(np.asarray(a) - b))) for a, b in pairs])
         if "gate" in carry:
             np.testing.assert_array_equal(np.asarray(carry["gate"]), ncarry["gate"])
@@ -62,7 +69,6 @@ def test_shipped_magic_policy_matches_flax_with_sampled_graphs(monkeypatch):
     worst, graphs = _compare(monkeypatch, loaded.policy, loaded.params, loaded.env.n_agents, steps=3)
     assert worst < TOL
     assert graphs > 0  # the sampled graphs had edges: the comparison covered the message path
-
 
 
 @pytest.mark.parametrize(
@@ -93,7 +99,9 @@ def test_greedy_actions_follow_the_distribution():
     np.testing.assert_allclose(np.mean(draws[:, 0] == 1), 0.7, atol=0.04)
     cont = numpy_policy.NumpyPolicy("commnet", {"hid_size": 4}, {"kind": "continuous", "dim": 2, "low": -15.0,
                                     "high": 15.0, "bound": "tanh"}, {})  # fmt: skip
-    a = cont.act({"dist": {"mean": np.array([[0.0, 100.0]]), "log_std": np.zeros((1, 2))}}, deterministic=True)
+    a = cont.act(
+        {"dist": {"mean": np.array([[0.0, 100.0]]), "log_std": np.zeros((1, 2))}}, deterministic=True
+    )
     np.testing.assert_allclose(a, [[0.0, 15.0]])
 
 
@@ -109,7 +117,9 @@ def test_sigmoid_matches_jax_and_does_not_overflow_on_large_gates():
 
 def test_unknown_method_and_missing_weights_are_named():
     with pytest.raises(ValueError, match="unsupported policy method 'qmix'"):
-        numpy_policy.NumpyPolicy("qmix", {"hid_size": 4}, {"kind": "discrete", "n_actions": 2, "n_heads": 1}, {})
+        numpy_policy.NumpyPolicy(
+            "qmix", {"hid_size": 4}, {"kind": "discrete", "n_actions": 2, "n_heads": 1}, {}
+        )
     nump = numpy_policy.NumpyPolicy("commnet", {"hid_size": 4, "comm_passes": 1, "comm_mode": "avg", "comm_blocked": False},
                                     {"kind": "discrete", "n_actions": 2, "n_heads": 1}, {})  # fmt: skip
     with pytest.raises(KeyError, match="encoder/kernel"):

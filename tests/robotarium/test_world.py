@@ -14,7 +14,9 @@ from magic_mj.tasks.pursuit import PursuitRule
 
 
 def _physics_state(env, poses, vels, ball=None, ball_v=None):
-    ps = env.physics.make_state(jnp.asarray(poses, jnp.float32), None if ball is None else jnp.asarray(ball, jnp.float32))
+    ps = env.physics.make_state(
+        jnp.asarray(poses, jnp.float32), None if ball is None else jnp.asarray(ball, jnp.float32)
+    )
     qvel = np.zeros(env.physics.mj_model.nv, np.float32)
     for i, adr in enumerate(env.scene.robot_qvel_adr):
         qvel[adr : adr + 3] = vels[i]
@@ -72,7 +74,9 @@ def test_soccer_observations_and_defenders_match_the_task(soccer):
 def test_soccer_rules_match_the_task(soccer, case):
     env, w = soccer
     poses = np.array([[0.0, 0.0, 0.0], [-0.5, 0.5, 0.0], [-0.5, -0.5, 0.0], [1.4, 0.0, 0.0], [0.8, 0.3, 0.0]])
-    ball = {"goal": [1.53, 0.1], "own_goal": [-1.53, 0.0], "lost": [0.8, 0.3 + 0.08], "stuck": [0.3, 0.6]}[case]
+    ball = {"goal": [1.53, 0.1], "own_goal": [-1.53, 0.0], "lost": [0.8, 0.3 + 0.08], "stuck": [0.3, 0.6]}[
+        case
+    ]
     touch = {"lost": env.cfg.possession_time - 1}.get(case, 0)
     still = {"stuck": env.cfg.stuck_time - 1}.get(case, 0)
     hist = np.broadcast_to(np.asarray(ball), (env.cfg.defender_delay + 1, 2))
@@ -96,9 +100,13 @@ def test_pursuit_observations_match_the_task():
     vels = rng.uniform(-0.2, 0.2, (n, 3))
     arrived = np.array([True, False, False, True, False])
     prey = np.array([0.1, -0.05])
-    rule = PursuitRule(prey=jnp.asarray(prey, jnp.float32), arrived=jnp.asarray(arrived), captured=jnp.bool_(False))
+    rule = PursuitRule(
+        prey=jnp.asarray(prey, jnp.float32), arrived=jnp.asarray(arrived), captured=jnp.bool_(False)
+    )
     last = rng.uniform(-12.5, 12.5, (env.n_agents, 2))
-    want = env.observe(_physics_state(env, poses, vels), _task_state(env, rule, last), env.agent_alive(rule), jnp.int32(40))
+    want = env.observe(
+        _physics_state(env, poses, vels), _task_state(env, rule, last), env.agent_alive(rule), jnp.int32(40)
+    )
     w.reset(np.random.default_rng(0))
     w.prey, w.arrived = prey, arrived.copy()
     np.testing.assert_allclose(w.observe(poses, vels, last, 40), np.asarray(want), atol=1e-5)
@@ -111,12 +119,20 @@ def test_spawns_follow_the_task_distributions(soccer):
     starts = np.stack([w.reset(np.random.default_rng(s)) for s in range(300)])
     att, keeper, field = starts[:, :3], starts[:, 3], starts[:, 4]
     assert np.all((att[..., 0] >= c.attacker_x[0]) & (att[..., 0] <= c.attacker_x[1]))
-    assert np.all((att[..., 1] >= c.attacker_y[0]) & (att[..., 1] <= c.attacker_y[1]) & (np.abs(att[..., 2]) <= 0.4))
+    assert np.all(
+        (att[..., 1] >= c.attacker_y[0]) & (att[..., 1] <= c.attacker_y[1]) & (np.abs(att[..., 2]) <= 0.4)
+    )
     lanes = np.sort(att[..., 1], axis=1)
     assert np.all(np.diff(lanes, axis=1) > 0.2 * (c.attacker_y[1] - c.attacker_y[0]) / 3)  # distinct lanes
-    np.testing.assert_allclose(keeper[:, [0, 2]], np.broadcast_to([c.field_half_length - 0.1, np.pi / 2], (300, 2)))
-    assert np.all((field[:, 0] >= c.defender_x[0]) & (field[:, 0] <= c.defender_x[1]) & (field[:, 2] == np.pi))
-    jax_starts = np.stack([np.asarray(env.robot_poses(env.reset(k))) for k in jax.random.split(jax.random.key(0), 60)])
+    np.testing.assert_allclose(
+        keeper[:, [0, 2]], np.broadcast_to([c.field_half_length - 0.1, np.pi / 2], (300, 2))
+    )
+    assert np.all(
+        (field[:, 0] >= c.defender_x[0]) & (field[:, 0] <= c.defender_x[1]) & (field[:, 2] == np.pi)
+    )
+    jax_starts = np.stack(
+        [np.asarray(env.robot_poses(env.reset(k))) for k in jax.random.split(jax.random.key(0), 60)]
+    )
     np.testing.assert_allclose(att[..., :2].mean((0, 1)), jax_starts[:, :3, :2].mean((0, 1)), atol=0.06)
     assert 0.08 < np.linalg.norm(w.ball - starts[-1, 0, :2]) < 0.09  # the ball just in front of attacker 0
     gaps = np.linalg.norm(starts[:, :, None, :2] - starts[:, None, :, :2], axis=-1) + 9 * np.eye(5)
@@ -124,7 +140,9 @@ def test_spawns_follow_the_task_distributions(soccer):
 
 
 def _min_gaps(starts):
-    gaps = np.linalg.norm(starts[:, :, None, :2] - starts[:, None, :, :2], axis=-1) + 9 * np.eye(starts.shape[1])
+    gaps = np.linalg.norm(starts[:, :, None, :2] - starts[:, None, :, :2], axis=-1) + 9 * np.eye(
+        starts.shape[1]
+    )
     return gaps.min(axis=(1, 2))
 
 

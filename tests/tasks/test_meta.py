@@ -21,7 +21,10 @@ def _majority(state, inner_env):
 
 def _arrays(state):
     """A state's leaves as numpy arrays (PRNG keys as their key data)."""
-    as_np = lambda x: np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)  # noqa: E731
+
+    def as_np(x):
+        return np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+
     return [as_np(x) for x in jax.tree.leaves(state)]
 
 
@@ -108,7 +111,11 @@ def test_meta_returns_stop_at_inner_episode_ends_only_when_asked():
         s, rewards, ends, agent_end = env.reset(KEY), [], [], []
         for _ in range(6):  # always wrong: 3 inner episodes of 2 steps, reward -0.5 a step
             s = env.step(s, 1 - _majority(s, inner))
-            rewards.append(np.asarray(s.reward)), ends.append(bool(s.terminated)), agent_end.append(np.asarray(env.agent_end(s)))
+            (
+                rewards.append(np.asarray(s.reward)),
+                ends.append(bool(s.terminated)),
+                agent_end.append(np.asarray(env.agent_end(s))),
+            )
         assert ends == [False] * 5 + [True]
         if mode == "episode":
             np.testing.assert_array_equal(np.stack(agent_end)[:, 0], [False, True, False, True, False, True])

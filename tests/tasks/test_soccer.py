@@ -61,7 +61,13 @@ def test_time_limit_truncates(short_env):
 def test_defender_winning_the_ball_ends_in_failure(env):
     # The ball against the top wall with the field defender right under it; attackers far away.
     y_ball = robot.ARENA_BOUNDS[3] - env.cfg.params.ball_radius - 0.001
-    poses = [[-1.2, 0.5, 0.0], [-1.2, 0.0, 0.0], [-1.2, -0.5, 0.0], [1.4, 0.0, np.pi / 2], [0.5, y_ball - 0.08, np.pi / 2]]
+    poses = [
+        [-1.2, 0.5, 0.0],
+        [-1.2, 0.0, 0.0],
+        [-1.2, -0.5, 0.0],
+        [1.4, 0.0, np.pi / 2],
+        [0.5, y_ball - 0.08, np.pi / 2],
+    ]
     s = env.place(KEY, poses, ball=(0.5, y_ball))
     for _ in range(20):
         s = env.step(s, zeros(env))
@@ -193,7 +199,9 @@ def test_advance_moves_the_start_towards_the_goal_and_zero_keeps_it():
     p1, b1, _ = jax.vmap(adv.sample_world)(keys)
     shift = np.asarray(b1[:, 0] - b0[:, 0])
     assert shift.min() >= 0 and shift.max() <= 0.5 and shift.mean() == pytest.approx(0.25, abs=0.05)
-    np.testing.assert_allclose(np.asarray(p1[:, :3, 0] - p0[:, :3, 0]), np.repeat(shift[:, None], 3, 1), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(p1[:, :3, 0] - p0[:, :3, 0]), np.repeat(shift[:, None], 3, 1), atol=1e-5
+    )
     # The field defender stays ahead of every attacker, short of the keeper's line.
     assert np.all(np.asarray(p1[:, 4, 0]) <= base.cfg.field_half_length - 0.3 + 1e-6)
     assert np.all(np.asarray(p1[:, 4, 0] - p1[:, :3, 0].max(axis=1)) >= 0.19)

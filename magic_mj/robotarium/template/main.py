@@ -47,7 +47,10 @@ ERROR_KEYS = ("robots_outside_boundaries", "robots_too_close", "exceeded_actuato
 def load_weights():
     """weights.npy (one flat float32 array) -> {"<module>/<param>": array} by CONFIG["weights"]."""
     flat = np.load(os.path.join(HERE, "weights.npy"))
-    return {name: flat[start : start + int(np.prod(shape))].reshape(shape) for name, shape, start in CONFIG["weights"]}
+    return {
+        name: flat[start : start + int(np.prod(shape))].reshape(shape)
+        for name, shape, start in CONFIG["weights"]
+    }
 
 
 WEIGHTS = load_weights()
@@ -192,9 +195,15 @@ def run_episode(seed=None, show_figure=True, sim_in_real_time=True, use_barrier=
     use_barrier = run["barrier"]["enabled"] if use_barrier is None else use_barrier
     deterministic = run["deterministic"] if deterministic is None else deterministic
     rb = CONFIG["task"]["robot"]
-    motor = rb.get("motor") if (run.get("motor_model", False) if motor_model is None else motor_model) else None
+    motor = (
+        rb.get("motor") if (run.get("motor_model", False) if motor_model is None else motor_model) else None
+    )
     bfields = run["barrier"]["config"]
-    barrier_cfg = barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])}) if use_barrier is True else None
+    barrier_cfg = (
+        barrier.BarrierConfig(**{**bfields, "boundary": tuple(bfields["boundary"])})
+        if use_barrier is True
+        else None
+    )
     rps_barrier = None
     if use_barrier == "rps":
         from rps.utilities.barrier_certificates import create_uni_barrier_certificate_with_boundary
@@ -219,7 +228,9 @@ def run_episode(seed=None, show_figure=True, sim_in_real_time=True, use_barrier=
     last_wheels = np.zeros((world.n_agents, 2))
     vels = np.zeros((n, 3))
     uni = np.zeros((2, n))
-    motor_state = np.zeros((n, 2))  # the modelled robots' (forward speed, yaw rate), at rest after the initialization
+    motor_state = np.zeros(
+        (n, 2)
+    )  # the modelled robots' (forward speed, yaw rate), at rest after the initialization
     prev, t, it, start = None, 0, 0, None
     trace_poses, trace_cmds = [], []
     for it in range(total + 1):
