@@ -325,37 +325,22 @@ def episode_stats(traj: Trajectory, metric_names: Sequence[str]) -> dict[str, ja
     return out
 
 
-def make_train(
-    config: TrainConfig,
-    env: Env,
-    policy: Policy,
-    *,
-    link_mask_fn: LinkMaskFn | None = None,
-    lr_scale_slot: bool = False,
-) -> TrainFns:
-    """Pure init / update / train functions for this config (jit or vmap them as you like);
-    `lr_scale_slot`: see `make_optimizer`."""
-    optimizer = make_optimizer(config, lr_scale_slot)
-    spec = env.action_spec
-    truncation = config.resolved_truncation
+def _make_learner(config: TrainConfig, env: Env, policy: Policy, optimizer: optax.GradientTransformation):
+    """`learn(params, opt_state, traj, key, update_index) -> (params, opt_state, metrics)`: the
+    config's learner (REINFORCE, or PPO with the kickstarting teacher's weight at this update)."""
     common = dict(
         policy=policy,
-        spec=spec,
+        spec=env.action_spec,
         optimizer=optimizer,
         gamma=config.gamma,
         value_coeff=config.value_coeff,
         entropy_coef=config.entropy_coef,
         detach_gap=config.detach_gap,
-        truncation=truncation,
+        truncation=config.resolved_truncation,
         cut=config.cut,
         message_noise=config.message_noise,
         bound=config.action_bound,
     )
-    teacher = None
-    if config.teacher_coef > 0:
-        if not env.has_scripted_action:
-            raise ValueError(f"teacher_coef > 0 needs a task with a scripted heuristic; {env.name} has none")
-        teacher = jax.vmap(env.scripted_action)
 
     def teacher_coef(update_index):
         if not config.teacher_steps:
@@ -370,18 +355,35 @@ def make_train(
                 params, opt_state, traj, key, mean_ratio=config.mean_ratio,
                 loss_alive=config.resolved_loss_alive, **common,
             )  # fmt: skip
-    else:
 
-        def learn(params, opt_state, traj, key, update_index):
-            return ppo_update(
-                params,
-                opt_state,
-                traj,
-                key,
-                config=config.ppo,
-                teacher_coef=teacher_coef(update_index),
-                **common,
-            )
+        return learn
+
+    def learn(params, opt_state, traj, key, update_index):
+        return ppo_update(
+            params, opt_state, traj, key, config=config.ppo, teacher_coef=teacher_coef(update_index), **common
+        )
+
+    return learn
+
+
+def make_train(
+    config: TrainConfig,
+    env: Env,
+    policy: Policy,
+    *,
+    link_mask_fn: LinkMaskFn | None = None,
+    lr_scale_slot: bool = False,
+) -> TrainFns:
+    """Pure init / update / train functions for this config (jit or vmap them as you like);
+    `lr_scale_slot`: see `make_optimizer`."""
+    optimizer = make_optimizer(config, lr_scale_slot)
+    truncation = config.resolved_truncation
+    learn = _make_learner(config, env, policy, optimizer)
+    teacher = None
+    if config.teacher_coef > 0:
+        if not env.has_scripted_action:
+            raise ValueError(f"teacher_coef > 0 needs a task with a scripted heuristic; {env.name} has none")
+        teacher = jax.vmap(env.scripted_action)
 
     def init(key: jax.Array) -> TrainState:
         k_params, k_env, key = jax.random.split(key, 3)
