@@ -294,19 +294,17 @@ def episode_runner(env: Env, make_actor: Callable[[Any], Actor], n_episodes: int
             from tqdm.auto import tqdm
 
             iterator = tqdm(iterator, desc=f"episodes {env.name}", unit="wave")
-        fn = wave
-        if "wave" in ahead:
-            try:  # the executable compiled ahead takes parameters of exactly its structure
-                first = ahead["wave"](params, keys[0])
-                fn = ahead["wave"]
-            except (TypeError, ValueError):
-                first = wave(params, keys[0])
-        else:
-            first = wave(params, keys[0])
-        parts = [jax.device_get(first)]
+        fn = ahead.get("wave", wave)
+        parts = []
         for w in iterator:
-            if w:
-                parts.append(jax.device_get(fn(params, keys[w])))
+            try:
+                out = fn(params, keys[w])
+            except (TypeError, ValueError):
+                if fn is wave:
+                    raise
+                fn = wave  # the executable compiled ahead takes parameters of exactly its structure
+                out = fn(params, keys[w])
+            parts.append(jax.device_get(out))
         return _collect(parts, n_episodes, record)
 
     def compile_ahead(params_like: Any) -> None:

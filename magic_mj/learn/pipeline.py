@@ -245,7 +245,7 @@ def is_pipeline_file(path: str | pathlib.Path | None) -> bool:
 # --- running ------------------------------------------------------------------------------------
 
 
-def _seed_dir(out: pathlib.Path, label: str) -> pathlib.Path:
+def _member_dir(out: pathlib.Path, label: str) -> pathlib.Path:
     return out / label
 
 
@@ -253,8 +253,9 @@ def _phase_dir(out: pathlib.Path, k: int, phase: Phase) -> pathlib.Path:
     return out / f"phase{k}-{phase.name}"
 
 
-class _SeedLog:
-    """seed<S>/metrics.csv, rewritten atomically at each flush (the union of every phase's columns)."""
+class _MemberLog:
+    """<member>/metrics.csv (seed<S>, or seed<S>-lr<x>), rewritten atomically at each flush (the
+    union of every phase's columns)."""
 
     def __init__(self, path: pathlib.Path, keep_until: tuple[int, int] | None):
         self.path = path
@@ -425,15 +426,19 @@ def _prepare(pipeline: Pipeline, k: int) -> _Programs:
 def _selection_runner(pipeline: Pipeline, programs: concurrent.futures.Future):
     """The validation-episode runner of the last phase, its episodes compiled ahead (in a
     background thread, while the phases train) so that selection spends its reserve on episodes."""
-    from magic_mj import acting
-
     prog = programs.result()
-    sel, exp = pipeline.select, prog.exp
-    det = sel.mode == "deterministic"
-    runner = acting.episode_runner(exp.env, lambda p: runs.run_actor(exp, p, det), sel.episodes,
-                                   batch=min(sel.batch, sel.episodes))  # fmt: skip
+    runner = _validation_runner(pipeline.select, prog.exp)
     runner.compile_ahead(prog.params_like)
     return runner
+
+
+def _validation_runner(sel: Selection, exp):
+    """`run(params, seed)`: `sel.episodes` validation episodes of `exp`'s policy, acting as eval does."""
+    from magic_mj import acting
+
+    det = sel.mode == "deterministic"
+    return acting.episode_runner(exp.env, lambda p: runs.run_actor(exp, p, det), sel.episodes,
+                                 batch=min(sel.batch, sel.episodes))  # fmt: skip
 
 
 def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress, report, programs):
@@ -446,7 +451,7 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
 
     phase = pipeline.phases[k]
     members = pipeline.members
-    seeds = [m.label for m in members]
+    labels = [m.label for m in members]
     last = k == len(pipeline.phases) - 1
     exp = programs.exp
     cfg = exp.recipe.train
@@ -456,13 +461,13 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
     try:
         state, start_u = _start_state(pipeline, k, programs, ckpt, prev_params, resuming)
         logs = {
-            s: _SeedLog(_seed_dir(out, s) / "metrics.csv", (k, start_u) if resuming else (k, 0))
-            for s in seeds
+            s: _MemberLog(_member_dir(out, s) / "metrics.csv", (k, start_u) if resuming else (k, 0))
+            for s in labels
         }
-        for s in seeds:
-            _seed_dir(out, s).mkdir(parents=True, exist_ok=True)
-        base_steps = {s: (logs[s].rows[-1]["env_steps"] if logs[s].rows else 0.0) for s in seeds}
-        base_updates = {s: (logs[s].rows[-1]["update"] if logs[s].rows else 0.0) for s in seeds}
+        for s in labels:
+            _member_dir(out, s).mkdir(parents=True, exist_ok=True)
+        base_steps = {s: (logs[s].rows[-1]["env_steps"] if logs[s].rows else 0.0) for s in labels}
+        base_updates = {s: (logs[s].rows[-1]["update"] if logs[s].rows else 0.0) for s in labels}
         chunk_fns: dict[int, Any] = {cfg.updates_per_chunk: programs.chunk}
 
         def chunk(n):
@@ -490,10 +495,10 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
                 metrics = jax.device_get(metrics)  # leaves [n, S, ...]
                 dt = time.perf_counter() - t0
                 now = wall()
-                _log_chunk(metrics, n, dt, now, k, u, seeds, logs, base_steps, base_updates)
+                _log_chunk(metrics, n, dt, now, k, u, labels, logs, base_steps, base_updates)
                 u += n
                 bar.update(n)
-                lasts = [logs[s].last_success() for s in seeds]
+                lasts = [logs[s].last_success() for s in labels]
                 bar.set_postfix_str(_postfix(lasts, now))
                 if u % cfg.checkpoint_every == 0 or u >= cfg.num_updates:
                     _checkpoint(
@@ -505,14 +510,14 @@ def _run_phase(pipeline, k, out, prev_params, wall, deadline, resuming, progress
             bar.close()
         if u % cfg.checkpoint_every != 0 and u < cfg.num_updates or u == start_u:
             _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, pipeline.select.candidates)
-        last_succ = {s: logs[s].last_success() for s in seeds}
+        last_succ = {s: logs[s].last_success() for s in labels}
         report(f"phase {phase.name}: {u} updates, stopped by {stopped_by} at {wall():.0f} s; training success "
                + ", ".join(f"{s} last {_pct(a)} best {_pct(b)}" for s, (a, b) in last_succ.items()))  # fmt: skip
         info = {"name": phase.name, "updates": u, "stopped_by": stopped_by, "started_s": t_phase0, "ended_s": wall(),
                 "build_and_compile_s": programs.compile_s,
-                "env_steps": {str(s): base_steps[s] for s in seeds},
-                "train_success_last": {str(s): last_succ[s][0] for s in seeds},
-                "train_success_best": {str(s): last_succ[s][1] for s in seeds}}  # fmt: skip
+                "env_steps": {s: base_steps[s] for s in labels},
+                "train_success_last": {s: last_succ[s][0] for s in labels},
+                "train_success_best": {s: last_succ[s][1] for s in labels}}  # fmt: skip
         return info, state.params
     finally:
         ckpt.close()
@@ -589,7 +594,7 @@ def _checkpoint(ckpt, u, state, meta, logs, members, out, exp, last, keep) -> No
     if not last:
         return
     for si, m in enumerate(members):
-        cand = _seed_dir(out, m.label) / "candidates"
+        cand = _member_dir(out, m.label) / "candidates"
         dest = cand / f"u{u:06d}"
         dest.mkdir(parents=True, exist_ok=True)
         train = dataclasses.replace(exp.recipe.train, seed=m.seed, lr=exp.recipe.train.lr * m.lr_scale)
@@ -605,24 +610,22 @@ def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runne
     """Each seed's candidates on validation episodes; the best (by success, feasible enough, later
     on ties) exported to seed<S>/best (and best/ with one seed). `runner`: the episode runner
     compiled ahead (`_selection_runner`), else one is built here."""
-    from magic_mj import acting, evaluate, selection
+    from magic_mj import evaluate, selection
 
     sel = pipeline.select
     result = {}
     for member in pipeline.members:
         s = member.label
         cands = sorted(
-            p for p in (_seed_dir(out, s) / "candidates").iterdir() if (p / "params.msgpack").is_file()
+            p for p in (_member_dir(out, s) / "candidates").iterdir() if (p / "params.msgpack").is_file()
         )
         if not cands:
             raise PipelineError(f"{s}: no candidate parameters to select from")
         rows = []
         for c in cands:
             loaded = runs.load_run(c)
-            if runner is None:
-                exp = loaded.experiment
-                runner = acting.episode_runner(exp.env, lambda p, exp=exp: runs.run_actor(exp, p, sel.mode == "deterministic"),
-                                               sel.episodes, batch=min(sel.batch, sel.episodes))  # fmt: skip
+            if runner is None:  # a resumed run whose phases had all ended: nothing compiled ahead
+                runner = _validation_runner(sel, loaded.experiment)
             m = runner(loaded.params, selection.VALIDATION_SEED).metrics
             row = {"candidate": c.name, "success": float(np.mean(m["success"]))}
             if "control_steps" in m:
@@ -632,10 +635,10 @@ def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runne
             r for r in rows if sel.min_feasible is None or r.get("feasible", 1.0) >= sel.min_feasible
         ] or rows
         best = max(ok, key=lambda r: (r["success"], r["candidate"]))
-        dest = _seed_dir(out, s) / "best"
+        dest = _member_dir(out, s) / "best"
         if dest.exists():
             shutil.rmtree(dest)
-        shutil.copytree(_seed_dir(out, s) / "candidates" / best["candidate"], dest)
+        shutil.copytree(_member_dir(out, s) / "candidates" / best["candidate"], dest)
         choice = {"member": s, "seed": member.seed, "lr_scale": member.lr_scale, "episodes": sel.episodes, "mode": sel.mode, "validation_seed": selection.VALIDATION_SEED,
                   "min_feasible": sel.min_feasible, "selected": best, "candidates": rows}  # fmt: skip
         fileio.atomic_write_text(dest / "selection.json", json.dumps(choice, indent=2))
@@ -647,7 +650,7 @@ def _select(pipeline: Pipeline, out: pathlib.Path, progress: bool, report, runne
         dest = out / "best"
         if dest.exists():
             shutil.rmtree(dest)
-        shutil.copytree(_seed_dir(out, pipeline.members[0].label) / "best", dest)
+        shutil.copytree(_member_dir(out, pipeline.members[0].label) / "best", dest)
     return result
 
 
@@ -665,7 +668,7 @@ def _summary(pipeline, out, st, selection, wall_s) -> dict[str, Any]:
         "wall_s": wall_s,
         "phases": st["phases"],
         "selection": selection,
-        "best": {m.label: str(_seed_dir(out, m.label) / "best") for m in pipeline.members},
+        "best": {m.label: str(_member_dir(out, m.label) / "best") for m in pipeline.members},
     }
 
 
@@ -678,7 +681,7 @@ def _plot(pipeline: Pipeline, out: pathlib.Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for s in [m.label for m in pipeline.members]:
-        path = _seed_dir(out, s) / "metrics.csv"
+        path = _member_dir(out, s) / "metrics.csv"
         if not path.is_file():
             continue
         _, rows = fileio.read_metrics_csv(path)
